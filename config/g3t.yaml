@@ -79,6 +79,9 @@ mapper_node:
     # Pixel-grid subsampling of the *received* pointmaps for alignment; 1 with the inference node's
     # transport_stride 4 aligns on the pixels the offline mapper (align_stride 4) uses.
     align_stride: 1
+    # Memory budget (MiB) of the stored alignment pointmaps; over it, old chunks are thinned (duplicate
+    # frames, then pixels, then frames; counted); 0 = keep all.
+    align_store_max_mb: 256.0
     # Alignment keeps pixels with conf above this fraction of the median.
     align_conf_rel: 0.1
     # Huber threshold of the IRLS alignment (metres; the chunk's own units for non-metric backends).
@@ -89,6 +92,9 @@ mapper_node:
     align_min_inlier_fraction: 0.3
     # Largest residual RMS / point spread for an alignment to be accepted.
     align_max_residual_rel: 0.1
+    # Translation of a chunk alignment: cameras (maps the centre of the shared cameras, so a gravity tilt
+    # between chunks pivots about the cameras) or points (the points' centroid, the paper's Algorithm 1/2).
+    align_translation: cameras
     # Smallest edge noise sigma of the pose graph.
     sigma_floor: 0.001
     # Point count at which an edge gets its diagnostic sigma.

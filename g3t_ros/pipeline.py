@@ -233,9 +233,11 @@ class InferencePipeline:
             # An old end may have been thinned out of the archive: take the nearest kept keyframes.
             indices = sorted({self._archive.nearest(i) for i in (*older, *newer)})
             pred = self._predict([self._archive.get(i) for i in indices], "loop")
-            if pred is not None:
-                self.counters["loop_chunks"] += 1
-                pred.info.setdefault("loop", {"query": query, "match": candidate.match,
-                                              "inliers": candidate.inliers, "source": candidate.source})
-                out.append(pred)
+            if pred is None:  # its frames cannot be tracked: let nearby queries try other matches
+                self._loops.release(candidate, half)
+                continue
+            self.counters["loop_chunks"] += 1
+            pred.info.setdefault("loop", {"query": query, "match": candidate.match,
+                                          "inliers": candidate.inliers, "source": candidate.source})
+            out.append(pred)
         return out

@@ -78,23 +78,28 @@ def test_invalid_pixels_and_relative_confidence_threshold():
     src, c_src, dst, c_dst = pointmaps(rng, T_SIM3)
     src[0, :5] = np.nan                           # 5 * 64 pixels with NaN points
     dst[1, 0, :7] = np.inf                        # 7 pixels with inf points
+    src[2, 5, :4, 1] = -np.inf                    # 4 pixels with one -inf coordinate
     c_src[2, :2] = 0.0                            # 2 * 64 pixels marked invalid by zero confidence
     c_dst[2, 10, :3] = np.nan                     # 3 pixels with NaN confidence
     median = min(np.median(c_src[c_src > 0]), np.median(c_dst[np.isfinite(c_dst)]))
     c_dst[1, 20, :11] = 0.09 * median             # 11 pixels just below 0.1 x median
     c_dst[1, 21, :13] = 0.11 * median             # 13 pixels just above: kept
-    result = align_pointmaps(src, c_src, dst, c_dst)
-    assert result.diagnostics.n_points == src.size // 3 - 5 * 64 - 7 - 2 * 64 - 3 - 11
-    assert rotation_error_deg(result.T_dst_src.R, T_SIM3.R) < 0.05
+    n_valid = src.size // 3 - 5 * 64 - 7 - 4 - 2 * 64 - 3 - 11
+    for coarse_points in (None, 2000):            # compacted pixels / a subset, then raw blocks of all
+        result = align_pointmaps(src, c_src, dst, c_dst, coarse_points=coarse_points)
+        assert result.diagnostics.n_points == n_valid
+        assert rotation_error_deg(result.T_dst_src.R, T_SIM3.R) < 0.05
 
 
 def test_coarse_to_fine_matches_full_resolution_irls():
     rng = np.random.default_rng(24)
     src, c_src, dst, c_dst = pointmaps(rng, T_SIM3, shape=(4, 96, 128), outliers=0.05)
+    src[1, 40:43] = np.nan                        # invalid pixels in several blocks of the full pass
+    c_dst[3, 90:, :77] = 0.0
     fine = align_pointmaps(src, c_src, dst, c_dst, coarse_points=None)
     coarse = align_pointmaps(src, c_src, dst, c_dst, coarse_points=5000)
     assert coarse.diagnostics.iterations > fine.diagnostics.iterations - 1   # coarse levels add iterations
-    assert coarse.diagnostics.n_points == fine.diagnostics.n_points
+    assert coarse.diagnostics.n_points == fine.diagnostics.n_points == src.size // 3 - 3 * 128 - 6 * 77
     np.testing.assert_allclose(coarse.T_dst_src.matrix(), fine.T_dst_src.matrix(), atol=2e-5)
 
 
@@ -130,22 +135,7 @@ def test_bad_input_raises_typed_errors():
         align_pointmaps(nan_src, c_src, dst, c_dst)
     with pytest.raises(InsufficientPointsError):
         align_pointmaps(src, c_src, dst, c_dst, min_points=100)
+    with pytest.raises(InsufficientPointsError):
+        align_pointmaps(src.reshape(-1, 3)[:0], None, dst.reshape(-1, 3)[:0], None)
     with pytest.raises(ValueError):
         align_pointmaps(src, c_src, dst, c_dst, mode="se3")
-
-
-def test_threaded_passes_give_the_serial_result(monkeypatch):
-    import g3t_ros.geometry.align as align_module
-
-    rng = np.random.default_rng(28)
-    src, c_src, dst, c_dst = pointmaps(rng, T_SIM3, shape=(4, 96, 128), outliers=0.05)
-    monkeypatch.setattr(align_module, "_THREADS", 1)
-    serial = align_pointmaps(src, c_src, dst, c_dst, coarse_points=5000)
-    monkeypatch.setattr(align_module, "_THREADS", 3)
-    monkeypatch.setattr(align_module, "_PARALLEL_BLOCKS", 2)
-    threaded = align_pointmaps(src, c_src, dst, c_dst, coarse_points=5000)
-    np.testing.assert_allclose(threaded.T_dst_src.matrix(), serial.T_dst_src.matrix(), atol=1e-9)
-    a, b = threaded.diagnostics, serial.diagnostics
-    assert (a.n_points, a.inlier_fraction, a.iterations, a.converged) == (
-        b.n_points, b.inlier_fraction, b.iterations, b.converged)
-    assert a.residual_rms == pytest.approx(b.residual_rms, rel=1e-9)

@@ -1,4 +1,5 @@
-"""Long runs: the keyframe archive's memory budget and a short soak of pipeline + mapper.
+"""Long runs: the keyframe archive's memory budget and a short soak of pipeline + mapper (the
+mapper's stored alignment pointmaps have their budget too: test_mapping_chunk_store.py).
 
 The full 2,000-keyframe soak is a benchmark (``g3t bench soak``); here a 300-keyframe run at
 160x120 checks the same figures with the same code.
@@ -59,7 +60,7 @@ def test_archive_without_budget_keeps_everything_and_recent_overflow_stops_thinn
 def test_short_soak_memory_and_queues_stay_bounded():
     from g3t_ros.bench.soak import soak
 
-    figures = soak(300, [100, 200, 300], width=160, height=120, archive_max_mb=4.0)
+    figures = soak(300, [100, 200, 300], width=160, height=120, archive_max_mb=4.0, align_store_max_mb=2.0)
     assert figures["keyframes"] == 300 and figures["chunks"] >= 10
     assert figures["chunks_rejected"] <= 0.2 * figures["chunks"]
     first, last = figures["samples"]["100"], figures["samples"]["300"]
@@ -69,6 +70,9 @@ def test_short_soak_memory_and_queues_stay_bounded():
     assert figures["rss_mb_at_300"] <= 1.15 * figures["rss_mb_at_200"], figures
     assert last["archive_mb"] <= 4.0 and figures["archive_spacing"] > 1
     assert last["archive_keyframes"] < 300
+    # ~8 MB of alignment pointmaps unbounded: thinned to the budget, the drops counted
+    assert last["align_store_mb"] <= 2.0 and first["align_store_mb"] <= 2.0
+    assert figures["align_store_level"] >= 1 and figures["align_frames_dropped"] > 0
     assert figures["pending_keyframes_max"] < 25  # the chunker buffer never exceeds one chunk
     assert last["map_points"] >= first["map_points"] > 0
 

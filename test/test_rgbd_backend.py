@@ -166,6 +166,32 @@ def test_a_frame_without_features_is_skipped_and_tracking_continues(chunk_frames
     assert np.max(np.linalg.norm(T_est[:, :3, 3] - np.array(T_gt)[:, :3, 3], axis=1)) < 0.03
 
 
+def test_worker_threads_do_not_change_the_prediction(chunk_frames):
+    frames = list(chunk_frames[:10])
+    frames[6] = _blank(frames[6])  # a skipped frame: the kept subset of every array
+    one, three = (RgbdBackend(workers=w, **GLOBAL_SHUTTER).predict(frames, 0) for w in (1, 3))
+    for name in ("stamps", "points", "conf", "depth", "colors", "T_chunk_cam", "R_grav_cam"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(three, name), err_msg=name)
+    np.testing.assert_array_equal(one.colors[6], frames[7].rgb)
+    assert one.info["skipped"] == three.info["skipped"] == [6]
+    with pytest.raises(ValueError, match="workers >= 1"):
+        RgbdBackend(workers=0)
+
+
+def test_overlapping_chunks_extract_the_shared_frames_once(chunk_frames):
+    backend = RgbdBackend(feature_cache=16, **GLOBAL_SHUTTER)
+    assert backend.predict(chunk_frames[:10], 0).info["features_cached"] == 0
+    second = chunk_frames[6:16]
+    p = backend.predict(second, 1)
+    assert p.info["features_cached"] == 4
+    fresh = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER).predict(second, 1)
+    np.testing.assert_array_equal(p.T_chunk_cam, fresh.T_chunk_cam)
+    assert p.info["n_inliers"] == fresh.info["n_inliers"]
+    # the same stamp with other pixels is extracted again
+    changed = [dataclasses.replace(f, rgb=f.rgb.copy()) for f in second[:3]] + second[3:]
+    assert backend.predict(changed, 2).info["features_cached"] == 7
+
+
 def test_a_run_of_untrackable_frames_cuts_the_chunk(chunk_frames):
     frames = list(chunk_frames[:10])
     for i in (5, 6, 7):

@@ -10,7 +10,8 @@ from scipy.spatial.transform import Rotation
 from g3t_ros.backends.base import BackendError
 from g3t_ros.backends.gravity_filter import (STANDARD_GRAVITY, accel_of_frame, acceleration_from_positions,
                                              fuse_up)
-from g3t_ros.backends.rgbd_vo import PairMatch, angular_velocity, correct_rolling_shutter, refine_yaw_translation
+from g3t_ros.backends.rgbd_vo import (PairMatch, angular_velocity, correct_rolling_shutter, mutual_nearest,
+                                      refine_yaw_translation)
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, kinect_sigma, unproject
 from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up, rot_y, rotation_error_deg
@@ -28,6 +29,40 @@ def test_unproject_matches_pinhole_inverse():
     # re-projection gives the pixel back
     u = K[0, 0] * points[..., 0] / points[..., 2] + K[0, 2]
     np.testing.assert_allclose(u[7], np.arange(640), atol=1e-3)
+
+
+def test_unproject_into_another_frame_keeps_invalid_pixels_at_zero():
+    depth = np.full((48, 64), 1.5, dtype=np.float32)
+    depth[5, 7] = 0.0
+    depth[20, :] = 0.0
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.2, -0.4, 0.3]).as_matrix()
+    T[:3, 3] = [0.5, -1.0, 2.0]
+    K_small = np.array([[50.0, 0.0, 32.0], [0.0, 48.0, 24.0], [0.0, 0.0, 1.0]])
+    out = np.full((48, 64, 3), np.nan, dtype=np.float32)
+    points = unproject(depth, K_small, T, out=out)
+    assert points is out
+    v, u = np.mgrid[0:48, 0:64]
+    cam = np.stack([(u - 32.0) / 50.0 * depth, (v - 24.0) / 48.0 * depth, depth], axis=-1)
+    expected = np.where((depth > 0)[..., None], cam @ T[:3, :3].T + T[:3, 3], 0.0)
+    np.testing.assert_allclose(points, expected, atol=1e-6)
+    assert np.all(points[5, 7] == 0.0) and np.all(points[20] == 0.0)
+
+
+def test_mutual_nearest_is_the_cross_checked_brute_force_matcher():
+    rng = np.random.default_rng(3)
+    src = rng.integers(0, 256, (300, 32), dtype=np.uint8)
+    dst = rng.integers(0, 256, (350, 32), dtype=np.uint8)
+    dst[10], dst[11] = src[4], src[4]  # a tie: the first dst index wins
+    dst[200] = src[7] ^ np.uint8(1)  # one bit off
+    dst[300] = ~src[9]  # all 256 bits differ: the largest distance, never a wrap to 0
+    i, j = mutual_nearest(src, dst)
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(src, dst)
+    np.testing.assert_array_equal(i, [m.queryIdx for m in matches])
+    np.testing.assert_array_equal(j, [m.trainIdx for m in matches])
+    pairs = dict(zip(i.tolist(), j.tolist()))
+    assert pairs[4] == 10 and pairs[7] == 200 and 300 not in pairs.values()
+    assert all(a.size == 0 for a in mutual_nearest(src[:0], dst))
 
 
 def test_confidence_is_kinect_noise_model_and_zero_when_invalid():

@@ -36,21 +36,33 @@ that do not overlap give "loop halves do not overlap").
 
 ``info`` holds per-frame lists ``n_inliers`` (PnP inliers to the parent frame, 0 for frame 0),
 ``parent`` (index each frame was registered to, -1 for frame 0), ``n_features``,
+``features_cached`` (how many input frames' features came from the feature cache),
 ``gravity_weight`` (accelerometer weight in [0, 1]), plus ``gravity`` ("accelerometer" or
-"none"), ``loop_split`` (loop chunks) and ``timing_s``.
+"none"), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage; the features
+of later frames are extracted while earlier frames are tracked, so "tracking" counts only the
+time after the last frame's features were ready).
+
+Threads: the per-frame work (depth cleaning, ORB, pointmaps) runs on ``workers`` threads while
+the caller's thread tracks; OpenCV and numpy release the GIL for it.  The ORB features of the
+last ``feature_cache`` frames are kept, so that the frames which overlapping chunks share (the
+pipeline's 7 of 25) are extracted once.
 """
 from __future__ import annotations
 
 import logging
+import threading
 import time
-from typing import Sequence
+import weakref
+from collections import OrderedDict
+from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.backends.gravity_filter import fuse_up, measured_force
-from g3t_ros.backends.rgbd_vo import (OrbExtractor, PairMatch, angular_velocity, correct_rolling_shutter, match_pair,
-                                      refine_yaw_translation)
+from g3t_ros.backends.rgbd_vo import (FrameFeatures, OrbExtractor, PairMatch, angular_velocity,
+                                      correct_rolling_shutter, match_pair, refine_yaw_translation)
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, unproject
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
 from g3t_ros.frame import Frame
@@ -96,6 +108,9 @@ class RgbdBackend(Backend):
     rolling_shutter_s: colour readout time, top to bottom row (Kinect v1: about 0.03 s); the
                       registrations are re-solved for it with the odometry's angular velocity.
                       0 for global-shutter cameras.
+    workers:          threads for the per-frame work (depth cleaning, ORB, pointmaps), besides
+                      the caller's thread, which tracks.
+    feature_cache:    frames whose ORB features are kept for later chunks (0: none).
     """
 
     name = "rgbd"
@@ -105,7 +120,8 @@ class RgbdBackend(Backend):
                  n_features: int = 800, ransac_px: float = 3.0, ransac_iters: int = 100,
                  min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
                  max_skipped_frames: int = 2,
-                 refine_iterations: int = 6, rolling_shutter_s: float = 0.03):
+                 refine_iterations: int = 6, rolling_shutter_s: float = 0.03, workers: int = 2,
+                 feature_cache: int = 32):
         self.K_default = None if intrinsics is None else resolve_intrinsics(intrinsics, "")
         self.imu_axes = imu_axes
         self.R_cam_imu = _rotation_param(R_cam_imu)
@@ -127,7 +143,11 @@ class RgbdBackend(Backend):
         if rolling_shutter_s < 0:
             raise ValueError("rolling_shutter_s must be >= 0")
         self.rolling_shutter_s = float(rolling_shutter_s)
+        if workers < 1 or feature_cache < 0:
+            raise ValueError("need workers >= 1 and feature_cache >= 0")
+        self.workers = int(workers)
         self._orb = OrbExtractor(n_features)
+        self._features = _FeatureCache(int(feature_cache))
 
     # -- inputs ---------------------------------------------------------------------------
     def _intrinsics(self, frame: Frame, index: int) -> np.ndarray:
@@ -150,23 +170,44 @@ class RgbdBackend(Backend):
             raise BackendError("empty chunk")
         if len({f.size_hw for f in frames}) != 1:
             raise BackendError("frames of one chunk must share one image size")
+        with ThreadPoolExecutor(self.workers, thread_name_prefix="rgbd") as pool:
+            return self._predict(frames, chunk_id, kind, pool)
+
+    def _predict(self, frames: list[Frame], chunk_id: int, kind: ChunkKind,
+                 pool: ThreadPoolExecutor) -> ChunkPrediction:
         t0 = time.perf_counter()
         Ks = np.stack([self._intrinsics(f, i) for i, f in enumerate(frames)])
-        depth, conf, features = [], [], []
-        for i, frame in enumerate(frames):
-            z, c = depth_confidence(self._depth(frame, i), self.min_depth, self.max_depth)
-            depth.append(z)
-            conf.append(c)
-            features.append(self._orb(frame.rgb, z, Ks[i]))
-        t1 = time.perf_counter()
+        n_input, (h, w) = len(frames), frames[0].size_hw
+        depth = np.empty((n_input, h, w), dtype=np.float32)
+        conf = np.empty_like(depth)
+        features_done = np.zeros(n_input)
+        cached = np.zeros(n_input, dtype=bool)
 
-        split = _loop_split(frames) if kind == "loop" else None
-        kept, pairs, cut_at = self._track(features, Ks, kind, split)
-        n_input, n = len(frames), len(kept)
-        frames, Ks = [frames[i] for i in kept], Ks[kept]
-        depth, conf, features = ([values[i] for i in kept] for values in (depth, conf, features))
-        split = None if split is None else kept.index(split)
+        def frame_features(i: int) -> FrameFeatures:
+            depth_confidence(self._depth(frames[i], i), self.min_depth, self.max_depth, out=(depth[i], conf[i]))
+            features = self._features.get(frames[i], Ks[i])
+            cached[i] = features is not None
+            if features is None:
+                features = self._orb(frames[i].rgb, depth[i], Ks[i])
+                self._features.put(frames[i], Ks[i], features)
+            features_done[i] = time.perf_counter()
+            return features
+
+        pending = [pool.submit(frame_features, i) for i in range(n_input)]
+        stacked_colors = pool.submit(np.stack, [f.rgb for f in frames])
+        try:
+            split = _loop_split(frames) if kind == "loop" else None
+            kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split)
+        finally:  # a frame's input error (no depth, bad size) comes before any tracking error
+            features = [f.result() for f in pending]
         t2 = time.perf_counter()
+        t1 = min(max(features_done), t2)
+        n = len(kept)
+        frames, Ks, features = [frames[i] for i in kept], Ks[kept], [features[i] for i in kept]
+        colors = stacked_colors.result().astype(np.uint8, copy=False)
+        if n < n_input:
+            depth, conf, colors = depth[kept], conf[kept], colors[kept]
+        split = None if split is None else kept.index(split)
 
         T_c0_cam = _chain(pairs, [m.T_dst_src for _, m in pairs])
         stamps = np.array([f.stamp_ns for f in frames], dtype=np.int64)
@@ -196,16 +237,15 @@ class RgbdBackend(Backend):
             T_chunk_cam = G0 @ _chain(pairs, refined)
         t3 = time.perf_counter()
 
-        conf, depth = np.stack(conf), np.stack(depth)
         points = np.empty(conf.shape + (3,), dtype=np.float32)
-        for i in range(n):
-            unproject(depth[i], Ks[i], T_chunk_cam[i], out=points[i])
+        list(pool.map(lambda i: unproject(depth[i], Ks[i], T_chunk_cam[i], out=points[i]), range(n)))
         t4 = time.perf_counter()
 
         info = {
             "n_inliers": [0] + [m.n_inliers for _, m in pairs],
             "parent": [-1] + [p for p, _ in pairs],
             "n_features": [f.count for f in features],
+            "features_cached": int(cached.sum()),
             "skipped": [i for i in range(n_input if cut_at is None else cut_at) if i not in kept],
             "gravity_weight": weight.round(4).tolist(),
             "gravity": "none" if up is None else "accelerometer",
@@ -218,7 +258,7 @@ class RgbdBackend(Backend):
             info["loop_split"] = split
         return ChunkPrediction(
             chunk_id=chunk_id, kind=kind, stamps=stamps, frame=frame_name, points=points, conf=conf,
-            colors=np.stack([f.rgb for f in frames]).astype(np.uint8), T_chunk_cam=T_chunk_cam,
+            colors=colors, T_chunk_cam=T_chunk_cam,
             R_grav_cam=R_grav_cam, intrinsics=Ks[:n], metric=True, depth=depth,
             depth_conf=conf, info=info).validate()
 
@@ -290,6 +330,54 @@ class RgbdBackend(Backend):
     def _match(self, src, dst, K):
         return match_pair(src, dst, K, min_inliers=self.min_inliers, ransac_px=self.ransac_px,
                           ransac_iters=self.ransac_iters)
+
+
+class _FeatureCache:
+    """The features of the last ``size`` frames predicted, by stamp.  An entry serves only the
+    very same colour and depth arrays (held by weak reference: no image is kept alive) with
+    the same intrinsics.  Thread-safe."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._entries: OrderedDict[int, tuple] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, frame: Frame, K: np.ndarray) -> FrameFeatures | None:
+        with self._lock:
+            entry = self._entries.get(frame.stamp_ns)
+            if entry is None:
+                return None
+            rgb, depth, K_entry, features = entry
+            if rgb() is not frame.rgb or depth() is not frame.depth or not np.array_equal(K_entry, K):
+                return None
+            self._entries.move_to_end(frame.stamp_ns)
+            return features
+
+    def put(self, frame: Frame, K: np.ndarray, features: FrameFeatures) -> None:
+        if self.size == 0:
+            return
+        try:
+            rgb, depth = weakref.ref(frame.rgb), weakref.ref(frame.depth)
+        except TypeError:  # not numpy arrays: nothing to tell a later frame by
+            return
+        with self._lock:
+            self._entries[frame.stamp_ns] = (rgb, depth, K.copy(), features)
+            self._entries.move_to_end(frame.stamp_ns)
+            while len(self._entries) > self.size:
+                self._entries.popitem(last=False)
+
+
+class _Results(Sequence):
+    """The results of a list of futures, each awaited when first read."""
+
+    def __init__(self, futures: list[Future]):
+        self._futures = futures
+
+    def __len__(self) -> int:
+        return len(self._futures)
+
+    def __getitem__(self, index):
+        return self._futures[index].result()
 
 
 def _loop_split(frames: Sequence[Frame]) -> int:

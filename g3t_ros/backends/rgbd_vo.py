@@ -1,8 +1,8 @@
 """Frame-to-frame visual odometry on colour + depth.
 
 A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints of src lifted with src's depth,
-matched (Hamming, cross-checked) to ORB keypoints of dst; ``cv2.solvePnPRansac`` (AP3P) then
-``cv2.solvePnPRefineLM`` on the inliers (re-selected once with the refined pose) gives
+matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst; ``cv2.solvePnPRansac``
+(AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with the refined pose) gives
 ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter`` re-solves a pair with
 every observation moved to its frame's mid-exposure instant.  ``refine_yaw_translation``
 re-solves a pair with both cameras' gravity known: only the yaw between the two gravity frames
@@ -11,6 +11,7 @@ of the RANSAC inliers).
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -47,20 +48,24 @@ class PairMatch:
 
 
 class OrbExtractor:
-    """ORB with a fixed feature budget; one instance per backend (not thread-safe)."""
+    """ORB with a fixed feature budget; thread-safe (one OpenCV detector per calling thread)."""
 
     def __init__(self, n_features: int = 800):
-        self._orb = cv2.ORB_create(nfeatures=int(n_features))
+        self.n_features = int(n_features)
+        self._local = threading.local()
 
     def __call__(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
         """Features of an (H, W, 3) uint8 RGB image with its (H, W) clean depth (0 = invalid):
         each keypoint is lifted along its own (sub-pixel) ray with the depth of its nearest pixel."""
+        orb = getattr(self._local, "orb", None)
+        if orb is None:
+            orb = self._local.orb = cv2.ORB_create(nfeatures=self.n_features)
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
-        keypoints, desc = self._orb.detectAndCompute(gray, None)
+        keypoints, desc = orb.detectAndCompute(gray, None)
         if desc is None or not keypoints:
             return FrameFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
                                  np.zeros((0, 3), np.float32), np.zeros(0, bool))
-        uv = np.array([kp.pt for kp in keypoints], dtype=np.float32)
+        uv = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32, copy=False)
         h, w = depth.shape
         col = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, w - 1)
         row = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, h - 1)
@@ -69,7 +74,36 @@ class OrbExtractor:
         return FrameFeatures(uv, desc, xyz.astype(np.float32), z > 0)
 
 
-_MATCHER = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+def mutual_nearest(desc_src: np.ndarray, desc_dst: np.ndarray, block_rows: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Cross-checked nearest neighbours of (n, 32) and (m, 32) uint8 ORB descriptors under the
+    Hamming distance: (src indices ascending, their dst indices), the pairs that are each
+    other's nearest (first index on ties), as ``cv2.BFMatcher(NORM_HAMMING, crossCheck=True)``.
+
+    The (n, m) distance matrix is computed once (the matcher computes it once per direction),
+    64 bits at a time by XOR + popcount over blocks of ``block_rows`` rows that stay in cache,
+    then searched along both axes.
+    """
+    words_src = np.ascontiguousarray(desc_src).view(np.uint64)  # (n, 4)
+    words_dst = np.ascontiguousarray(desc_dst).view(np.uint64).T.copy()  # (4, m)
+    n, m = words_src.shape[0], words_dst.shape[1]
+    if n == 0 or m == 0:
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    dist = np.empty((n, m), np.uint16)  # up to 256
+    xor = np.empty((block_rows, m), np.uint64)
+    bits = np.empty((block_rows, m), np.uint8)
+    for r in range(0, n, block_rows):
+        d = dist[r:r + block_rows]
+        x, b = xor[:d.shape[0]], bits[:d.shape[0]]
+        for w, word_dst in enumerate(words_dst):
+            np.bitwise_xor(words_src[r:r + d.shape[0], w, None], word_dst[None, :], out=x)
+            if w == 0:
+                np.bitwise_count(x, out=d)
+            else:
+                d += np.bitwise_count(x, out=b)
+    nearest_dst = dist.argmin(axis=1)
+    nearest_src = dist.argmin(axis=0)
+    src = np.flatnonzero(nearest_src[nearest_dst] == np.arange(n))
+    return src, nearest_dst[src]
 
 
 def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inliers: int,
@@ -79,11 +113,9 @@ def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inl
     src_idx = np.flatnonzero(src.has_depth)
     if src_idx.size < min_inliers or dst.count < min_inliers:
         return None, 0
-    matches = _MATCHER.match(src.desc[src_idx], dst.desc)
-    if len(matches) < min_inliers:
+    qi, ti = mutual_nearest(src.desc[src_idx], dst.desc)
+    if qi.size < min_inliers:
         return None, 0
-    qi = np.array([m.queryIdx for m in matches])
-    ti = np.array([m.trainIdx for m in matches])
     X = src.xyz[src_idx[qi]].astype(np.float64)
     uv = dst.uv[ti].astype(np.float64)
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(

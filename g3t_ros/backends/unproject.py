@@ -20,18 +20,30 @@ SIGMA_MIN = 0.0012  # m, axial noise at and below Z_MIN_NOISE
 Z_MIN_NOISE = 0.4  # m
 
 
-def kinect_sigma(z: np.ndarray) -> np.ndarray:
-    """Axial depth noise (m) of a Kinect reading at depth ``z`` (m)."""
-    return SIGMA_MIN + 0.0019 * (np.maximum(z, Z_MIN_NOISE) - Z_MIN_NOISE) ** 2
+def kinect_sigma(z: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Axial depth noise (m) of a Kinect reading at depth ``z`` (m); ``out``: optional array to
+    write into (may be ``z`` itself)."""
+    sigma = np.maximum(z, Z_MIN_NOISE, out=out)
+    sigma -= Z_MIN_NOISE
+    sigma *= sigma
+    sigma *= 0.0019
+    sigma += SIGMA_MIN
+    return sigma
 
 
-def depth_confidence(depth: np.ndarray, min_depth: float, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
-    """(clean depth with 0 where invalid, conf in [0, 1]) both float32, for a (H, W) depth image."""
-    z = np.asarray(depth, dtype=np.float32)
+def depth_confidence(depth: np.ndarray, min_depth: float, max_depth: float,
+                     out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(clean depth with 0 where invalid, conf in [0, 1]) both float32, for a (H, W) depth image.
+    ``out``: optional pair of (H, W) float32 arrays to write them into."""
+    z_in = np.asarray(depth, dtype=np.float32)
     with np.errstate(invalid="ignore"):
-        valid = np.isfinite(z) & (z > 0) & (z >= min_depth) & (z <= max_depth)
-    z = np.where(valid, z, np.float32(0))
-    conf = np.where(valid, SIGMA_MIN / kinect_sigma(z), 0).astype(np.float32)
+        valid = np.isfinite(z_in) & (z_in > 0) & (z_in >= min_depth) & (z_in <= max_depth)
+    z, conf = (np.empty_like(z_in), None) if out is None else out
+    z.fill(0)
+    np.copyto(z, z_in, where=valid)
+    conf = kinect_sigma(z, out=conf)
+    np.divide(SIGMA_MIN, conf, out=conf)
+    conf *= valid
     return z, conf
 
 
@@ -46,25 +58,25 @@ def _normalised_coords(fx: float, fy: float, cx: float, cy: float, h: int, w: in
 
 def unproject(depth: np.ndarray, K: np.ndarray, T_dst_cam: np.ndarray | None = None,
               out: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) clean depth (0 = invalid) -> (H, W, 3) float32 points, in the camera frame or,
-    given ``T_dst_cam`` (4, 4), in frame dst; invalid pixels are (0, 0, 0).  ``out``: optional
-    (H, W, 3) float32 array to write into.
+    """(H, W) clean float32 depth (0 = invalid) -> (H, W, 3) float32 points, in the camera frame
+    or, given ``T_dst_cam`` (4, 4), in frame dst; invalid pixels are (0, 0, 0).  ``out``:
+    optional (H, W, 3) float32 array to write into.
 
-    Separable: component c of R (x/z, y/z, 1) is R[c,0] x(col) + R[c,1] y(row) + R[c,2], an
-    outer sum, so no (H, W, 3) ray grid is multiplied by a matrix.
+    The camera points (x z, y z, z) are turned by R in one ``cv2.transform`` pass (invalid
+    pixels stay exactly 0) and t is added under the valid mask, without broadcast (H, W, 3)
+    arithmetic.
     """
     h, w = depth.shape
     x, y = _normalised_coords(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]), int(h), int(w))
     if out is None:
         out = np.empty((h, w, 3), dtype=np.float32)
-    T = np.eye(4, dtype=np.float32) if T_dst_cam is None else np.asarray(T_dst_cam, dtype=np.float32)
-    valid = depth > 0
-    for c in range(3):
-        component = out[..., c]
-        np.add((T[c, 0] * x)[None, :], (T[c, 1] * y + T[c, 2])[:, None], out=component)
-        component *= depth
-        if T[c, 3] != 0:
-            component += valid * T[c, 3]
+    elif out.shape != (h, w, 3) or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous ({h}, {w}, 3) float32 array")
+    T = np.eye(4) if T_dst_cam is None else np.asarray(T_dst_cam, dtype=np.float64)
+    depth = np.asarray(depth, dtype=np.float32)
+    cv2.transform(cv2.merge([depth * x[None, :], depth * y[:, None], depth]), T[:3, :3], dst=out)
+    if np.any(T[:3, 3]):
+        cv2.add(out, tuple(T[:3, 3].tolist()), dst=out, mask=(depth > 0).view(np.uint8))
     return out
 
 

@@ -2,8 +2,10 @@
 
 Frames come from ``--sequence`` (a TUM folder or bag: its first ``--frames`` frames) or, by
 default, from the built-in synthetic scene (``g3t_ros.synth``) at 640x480 and 10 Hz.  The
-chunk is predicted ``--repeats`` times after one warm-up; the figures are wall-clock seconds,
-plus the process CPU time (which other load on a shared machine does not inflate as much).
+chunk is predicted ``--repeats`` times after one warm-up, with the backend's feature cache off
+(every prediction extracts all its frames, as a chunk of new frames would); the figures are
+wall-clock seconds, plus the process CPU time (which other load on a shared machine does not
+inflate as much) and the load average at the end.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=25, help="frames per chunk (default 25)")
     parser.add_argument("--repeats", type=int, default=5, help="timed predictions (default 5)")
     parser.add_argument("--features", type=int, default=800, help="ORB features per frame (default 800, the backend default)")
+    parser.add_argument("--workers", type=int, default=2, help="threads for the per-frame work (default 2, the backend default)")
 
 
 def _frames(args: argparse.Namespace) -> tuple[list, str]:
@@ -40,7 +43,7 @@ def measure(args: argparse.Namespace) -> dict:
     frames, source = _frames(args)
     if len(frames) < 2:
         raise SystemExit(f"g3t bench backend: need at least 2 frames, got {len(frames)}")
-    backend = RgbdBackend(intrinsics="freiburg1", n_features=args.features)
+    backend = RgbdBackend(intrinsics="freiburg1", n_features=args.features, workers=args.workers, feature_cache=0)
     prediction = backend.predict(frames, 0)  # warm-up (ray grid cache, OpenCV allocations)
     times, cpu_times, stages = [], [], []
     for i in range(max(1, args.repeats)):
@@ -64,6 +67,8 @@ def measure(args: argparse.Namespace) -> dict:
         "source": source,
         "repeats": len(times),
         "cpu_count": os.cpu_count(),
+        "workers": backend.workers,
+        "load_average": [round(x, 2) for x in os.getloadavg()],
         "target_s": TARGET_S,
         "meets_target": median <= TARGET_S,
     }

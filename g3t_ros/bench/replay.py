@@ -4,7 +4,9 @@
 
 * realtime_factor: bag seconds / wall seconds from the first played message to the saved map,
   for ``g3t replay`` at ``--rate 0`` (as fast as the pipeline keeps up) with the rgbd backend on a
-  30 Hz TUM-layout bag, keyframe every 5th frame (default: a synthetic bag of N frames).
+  30 Hz TUM-layout bag, keyframe every 5th frame (default: a synthetic bag of N frames);
+  play_realtime_factor: the same for the player alone (bag seconds / seconds until its last
+  message), phase_seconds: play, flush, mapper_catch_up, save_map (they add up to end_to_end).
 * chunk_transport_median_ms: publish-to-receive latency of one 25-frame /g3t/chunk/points
   message (640x480 pointmaps at the default transport stride) between two processes; header
   stamp = wall-clock publish time (benchmark messages only).  chunk_message_bytes: its CDR size.
@@ -103,6 +105,9 @@ def measure_transport(stride: int, messages: int) -> dict:
 
 
 def measure(args: argparse.Namespace) -> dict:
+    from g3t_ros.ros.replay import use_replay_dds_profile
+
+    use_replay_dds_profile()  # the DDS settings of the replay, for both figures (before rclpy.init)
     figures = {"transport_stride": args.transport_stride}
     figures.update(measure_transport(args.transport_stride, args.messages))
     if args.transport_only:
@@ -123,6 +128,7 @@ def measure(args: argparse.Namespace) -> dict:
     r, inf = metrics["replay"], metrics["inference"]
     figures.update(realtime_factor=r["realtime_factor"], bag_seconds=r["bag_seconds"],
                    end_to_end_seconds=r["end_to_end_seconds"], startup_seconds=r["startup_seconds"],
+                   play_realtime_factor=r["bag_seconds"] / r["play_seconds"], phase_seconds=r["phase_seconds"],
                    keyframes=inf["frames_processed"], chunks=inf["chunks_published"],
                    frames_dropped=inf["frames_dropped"], inference_worker_seconds=inf["worker_seconds"],
                    APE_t=metrics.get("eval", {}).get("APE_t"))

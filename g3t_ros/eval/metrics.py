@@ -8,6 +8,12 @@ metres, angles in degrees.  After association and alignment (see ``align``), per
 - delta_y: median of |p_gt[v] - p_est_aligned[v]| where v is the ground-truth world's vertical
   axis (z for TUM's motion-capture world; the paper's "y" is the vertical of its gravity frame);
 - R_err = arccos((trace(R2 R1^T) - 1) / 2) (degrees) and R_acc@k = percentage of R_err < k.
+
+The paper scores G3T-Long on the optimised pose of every chunk in its *ambient* frame (the
+gravity frame of its first camera for G3T, the first camera's frame for VGGT) against the
+ground-truth pose of that frame: ``T_world_grav`` gives the ground-truth gravity-to-world poses
+(``evaluate_trajectories`` then applies to them as to camera poses).  ``g3t map`` reports both
+that figure and the one over every keyframe's camera.
 """
 from __future__ import annotations
 
@@ -24,7 +30,7 @@ __all__ = [
     "EvalError", "associate", "align_trajectories", "ape_translation_rmse", "ape_rotation_rmse_deg",
     "delta_y_median", "rotation_error_deg", "rotation_accuracy", "gravity_errors_deg", "evaluate_gravity",
     "TrajectoryComparison", "compare_trajectories", "summarize", "evaluate_trajectories",
-    "vertical_axis_index", "AXES",
+    "vertical_axis_index", "AXES", "T_world_grav",
 ]
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -86,6 +92,20 @@ def gravity_errors_deg(R_grav_cam_est, T_world_cam_gt, up_world=(0.0, 0.0, 1.0))
     up_cam = np.einsum("nji,j->ni", T_gt[:, :3, :3], np.asarray(up_world, dtype=np.float64))
     R_gt = np.stack([R_grav_cam_from_up(u) for u in up_cam]) if len(up_cam) else np.zeros((0, 3, 3))
     return rotation_error_deg(R_gt, R_est)
+
+
+def T_world_grav(T_world_cam, up_world=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Gravity-to-world poses (N, 4, 4) of cameras T_world_cam (N, 4, 4): the gravity frame has
+    the camera's centre and R_world_grav = R_world_cam R_grav_cam^T, with R_grav_cam the yaw-free
+    rotation of the world's up seen in the camera (the convention of ``gravity_errors_deg``)."""
+    from g3t_ros.geometry import R_grav_cam_from_up
+
+    T = np.asarray(T_world_cam, dtype=np.float64).reshape(-1, 4, 4)
+    up_cam = np.einsum("nji,j->ni", T[:, :3, :3], np.asarray(up_world, dtype=np.float64))
+    out = T.copy()
+    for k, u in enumerate(up_cam):
+        out[k, :3, :3] = T[k, :3, :3] @ R_grav_cam_from_up(u).T
+    return out
 
 
 def evaluate_gravity(R_grav_cam_est, T_world_cam_gt, up_world=(0.0, 0.0, 1.0), thresholds=(1.0, 2.0, 5.0)) -> dict:

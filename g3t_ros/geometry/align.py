@@ -4,44 +4,47 @@
 
 1. valid pixels: all coordinates and both confidences finite, and both confidences above
    ``conf_rel_threshold * min(median conf of src, median conf of dst)`` (medians of the positive
-   finite confidences, from an evenly strided sample of at most 2**16 values);
+   finite confidences, from a sample of at most 2**16 values in evenly spaced runs of 32 pixels);
 2. base weights ``sqrt(c_src * c_dst)``;
 3. weighted Procrustes (Sim(3), Algorithm 1) or GA-Procrustes (Sim_y(3), Algorithm 2), then IRLS
    with Huber weights ``min(1, delta / |residual|)`` until the update is below the tolerances
-   (or ``max_iters`` reweightings).  Large inputs run the IRLS first on an evenly strided subset of
-   about ``coarse_points`` pixels and then continue on all pixels (up to ``max_iters`` more), so the
-   estimate is always finished on all points;
+   (or ``max_iters`` reweightings).  Large inputs run the IRLS first on a subset of about
+   ``coarse_points`` pixels (evenly spaced runs of 32) and then continue on all pixels (up to
+   ``max_iters`` more), so the estimate is always finished on all valid points;
 4. ``refit_inliers`` (default on): a last closed-form fit with the base weights of the Huber
    inliers (residual <= delta) of the final reweighting.  Huber IRLS only down-weights gross
    outliers, and their spread still biases the rms-ratio scale (about 5e-3 relative at 5 % outliers
    of 1 m, see ``g3t bench align --no-refit``); ``refit_inliers=False`` is VGGT-Long's IRLS.
 
-The work is float32 over cache-sized blocks read straight from the inputs (no full-size copies),
-split over up to ``_THREADS`` threads (numpy releases the GIL); moments are accumulated in float64
-about a centre near the data.
+The work is float32, in one thread, over cache-sized blocks of ``_BLOCK`` pixels read straight
+from the inputs (no full-size copies): a block is z = [src - c_src; dst - c_dst; 1] (7, b), so one
+(3, 7) matrix product gives the residuals and one (7, b) x (b, 7) product the weighted moments
+``sum w z z^T`` (accumulated in float64 about the centre c near the data).  The validity of the
+coordinates is tested through the squared residual (finite exactly where they are), and invalid
+columns are zeroed.  Huber weights equal the base weights on inliers, so a reweighting pass sums
+the inliers with the base weights and adds the few outlier columns with their Huber weights; the
+inlier sums are then also the refit's.  (Splitting the blocks over threads was measured no faster:
+the GIL is held between the ~30 numpy calls of a block.)
 """
 from __future__ import annotations
 
-import functools
 import math
-import os
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
+import cv2
 import numpy as np
 
 from g3t_ros.geometry.errors import DegenerateInputError, GeometryError, InsufficientPointsError, ShapeMismatchError
 from g3t_ros.geometry.procrustes import Moments
 from g3t_ros.geometry.sim3 import Sim3, SimY3
 
-_BLOCK = 8192                # pixels per block: a (7, 8192) float32 block (224 KiB) stays in L2
+_BLOCK = 16384               # pixels per block: its work arrays (about 1.1 MiB) and inputs stay in L2
 _MEDIAN_SAMPLES = 1 << 16    # confidences sampled for each median
+_CENTRE_SAMPLES = 4096       # points sampled for the centre of the moments
+_RUN = 32                    # consecutive pixels per run of a sample (keeps its gathers cache friendly)
 _MIN_COARSE = 1000           # below this many valid subset pixels the coarse stage is skipped
-_THREADS = max(1, min(4, os.cpu_count() or 1))
-_PARALLEL_BLOCKS = 16        # levels with fewer blocks run in the calling thread
-_ONES6 = np.ones(6, np.float32)
 
 
 @dataclass(frozen=True)
@@ -71,15 +74,21 @@ class AlignmentResult:
     T_dst_src_y: SimY3 | None = None
 
 
-# Blocks are (z, w0, valid): z (7, b) float32 = [src - c_src; dst - c_dst; 1], w0 (b,) float32 base
-# weights, valid (b,) bool, or None when all are valid (invalid columns hold z[:6] = 0 and w0 = 0).
+class _Scratch:
+    """Work arrays for blocks of up to ``n`` pixels, reused block after block."""
+
+    def __init__(self, n: int):
+        self.z = np.empty((7, n), np.float32)      # [src - c_src; dst - c_dst; 1]
+        self.z[6] = 1.0
+        self.zw = np.empty((7, n), np.float32)     # residuals and their squares, then z times the inlier weights
+        self.f = np.empty((3, n), np.float32)      # base weights, squared residuals, temp / inlier weights
+        self.b = np.empty((3, n), bool)            # confidence test, validity, residual > delta
+
+
+# Blocks are (z, w0, ok): z (7, b) float32 = [src - c_src; dst - c_dst; 1], w0 (b,) float32 base
+# weights, ok (b,) bool the confidence test of raw pixels whose coordinates are still to be tested
+# (z and w0 are then scratch arrays that _sums may overwrite), or None for compacted valid pixels.
 Block = tuple[np.ndarray, np.ndarray, "np.ndarray | None"]
-
-
-def _stack_buffer(n: int) -> np.ndarray:
-    z = np.empty((7, n), np.float32)
-    z[6] = 1.0
-    return z
 
 
 class _Pixels:
@@ -91,36 +100,62 @@ class _Pixels:
         if self.P.shape != self.Q.shape:
             raise ShapeMismatchError(f"src points {np.shape(src_points)} and dst points "
                                      f"{np.shape(dst_points)} differ")
-        medians = [_median_positive(c) for c in (self.c_p, self.c_q) if c is not None]
-        self.threshold = np.float32(conf_rel_threshold * min(medians) if medians else 0.0)
         self.size = self.P.shape[0]
-        step = max(1, self.size // 4096)
-        self.centre = (_finite_mean(self.P[::step]), _finite_mean(self.Q[::step]))
+        if self.size == 0:
+            raise InsufficientPointsError("no pixels")
+        sample = _sample_runs(self.size, _MEDIAN_SAMPLES)
+        medians = [_median_positive(_rows(c, sample)) for c in (self.c_p, self.c_q) if c is not None]
+        self.threshold = np.float32(conf_rel_threshold * min(medians) if medians else 0.0)
+        sample = _sample_runs(self.size, _CENTRE_SAMPLES)
+        self.centre = (_finite_mean(_rows(self.P, sample)), _finite_mean(_rows(self.Q, sample)))
+        self.centre6 = np.concatenate(self.centre)[:, None]
 
-    def select(self, sl, out: np.ndarray | None = None) -> Block:
-        """The block of pixels ``sl``; ``out`` a (7, n) buffer whose last row holds ones."""
-        p, q = self.P[sl], self.Q[sl]
-        z = _stack_buffer(p.shape[0]) if out is None else out[:, :p.shape[0]]
-        np.subtract(p.T, self.centre[0][:, None], out=z[:3])
-        np.subtract(q.T, self.centre[1][:, None], out=z[3:6])
-        probe = _ONES6 @ z[:6]                  # NaN/inf in a column (points or confidences) makes it non-finite
-        confs = [c[sl] for c in (self.c_p, self.c_q) if c is not None]
-        for c in confs:
-            probe += c
-        valid = np.isfinite(probe)
-        if confs:
-            c_min = confs[0] if len(confs) == 1 else np.minimum(*confs)
-            valid &= c_min > self.threshold
-            w0 = confs[0] if len(confs) == 1 else np.multiply(*confs)  # sqrt(c_src * c_dst), missing = 1
-            w0 = np.sqrt(w0)
+    def select(self, sl, scratch: _Scratch) -> Block:
+        """The raw block of pixels ``sl`` (a slice or indices) in ``scratch`` (``ok`` all True
+        without confidences)."""
+        p, q = _rows(self.P, sl), _rows(self.Q, sl)
+        n = p.shape[0]
+        z, w0, ok = scratch.z[:, :n], scratch.f[0, :n], scratch.b[0, :n]
+        for rows, points in ((z[:3], p), (z[3:6], q)):
+            if cv2.transpose(points, dst=rows) is not rows:     # written in place, or a new array
+                raise GeometryError("cv2.transpose did not write into the block")
+        np.subtract(z[:6], self.centre6, out=z[:6])
+        confs = [_rows(c, sl) for c in (self.c_p, self.c_q) if c is not None]
+        if not confs:
+            w0.fill(1.0)
+            ok.fill(True)
+            return z, w0, ok
+        if len(confs) == 2:                     # sqrt(c_src * c_dst), a missing confidence counts as 1
+            np.multiply(*confs, out=w0)
+            low = np.minimum(*confs, out=scratch.f[2, :n])
         else:
-            w0 = np.ones(p.shape[0], np.float32)
-        if valid.all():
-            return z, w0, None
-        invalid = np.flatnonzero(~valid)
-        z[:6, invalid] = 0
-        w0[invalid] = 0
-        return z, w0, valid
+            low = confs[0]
+            np.copyto(w0, low)
+        np.sqrt(w0, out=w0)
+        return z, w0, np.greater(low, self.threshold, out=ok)
+
+
+def _valid(probe: np.ndarray, w0: np.ndarray, ok: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Pixels passing the confidence test ``ok`` whose base weight and ``probe`` (finite exactly
+    where all six coordinates are) are finite."""
+    valid = np.isfinite(np.add(probe, w0, out=tmp), out=out)
+    valid &= ok
+    return valid
+
+
+def _sample_runs(size: int, count: int) -> slice | np.ndarray:
+    """About ``count`` of ``size`` pixel indices: evenly spaced runs of ``_RUN`` consecutive pixels
+    (all pixels when ``count`` is not below ``size``)."""
+    if count >= size:
+        return slice(None)
+    run = max(1, min(_RUN, count))
+    starts = np.linspace(0, size - run, max(1, count // run)).astype(np.intp)
+    return (starts[:, None] + np.arange(run)).reshape(-1)
+
+
+def _rows(a: np.ndarray, sl) -> np.ndarray:
+    """``a[sl]`` along the first axis: a view for a slice, a gathered copy for indices."""
+    return a[sl] if isinstance(sl, slice) else np.take(a, sl, axis=0)
 
 
 def _flatten(points, conf, name: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -132,7 +167,7 @@ def _flatten(points, conf, name: str) -> tuple[np.ndarray, np.ndarray | None]:
         if conf.shape != points.shape[:-1]:
             raise ShapeMismatchError(f"{name} conf {conf.shape} does not match points {points.shape}")
         conf = conf.reshape(-1).astype(np.float32, copy=False)
-    return points.reshape(-1, 3).astype(np.float32, copy=False), conf
+    return np.ascontiguousarray(points.reshape(-1, 3), dtype=np.float32), conf
 
 
 def _finite_mean(points: np.ndarray) -> np.ndarray:
@@ -140,8 +175,7 @@ def _finite_mean(points: np.ndarray) -> np.ndarray:
     return points.mean(0, dtype=np.float64).astype(np.float32) if points.size else np.zeros(3, np.float32)
 
 
-def _median_positive(conf: np.ndarray) -> float:
-    sample = conf[:: max(1, conf.size // _MEDIAN_SAMPLES)]
+def _median_positive(sample: np.ndarray) -> float:
     sample = sample[(sample > 0) & (sample < np.inf)]
     if sample.size == 0:
         raise InsufficientPointsError("no positive finite confidence")
@@ -153,27 +187,27 @@ class _CompactLevel:
     """The valid pixels among a selection, compacted into one (7, n) array."""
 
     def __init__(self, pixels: _Pixels, sl):
-        z, w0, valid = pixels.select(sl)
-        if valid is not None:
-            z, w0 = np.ascontiguousarray(z[:, valid]), w0[valid]
+        scratch = _Scratch(len(range(*sl.indices(pixels.size))) if isinstance(sl, slice) else sl.size)
+        z, w0, ok = pixels.select(sl, scratch)
+        valid = _valid(np.add.reduce(z[:6], axis=0), w0, ok, scratch.f[2], scratch.b[1])
+        if not valid.all():
+            z, w0 = np.compress(valid, z, axis=1), w0[valid]
         self.z, self.w0, self.size = z, w0, w0.size
 
-    def blocks(self, start: int, stop: int) -> Iterator[Block]:
-        for s in range(start, stop, _BLOCK):
-            e = min(s + _BLOCK, stop)
-            yield self.z[:, s:e], self.w0[s:e], None
+    def blocks(self, scratch: _Scratch) -> Iterator[Block]:
+        for s in range(0, self.size, _BLOCK):
+            yield self.z[:, s:s + _BLOCK], self.w0[s:s + _BLOCK], None
 
 
 class _StreamLevel:
-    """All pixels, read block by block from the inputs with validity tested per block."""
+    """All pixels, read block by block from the inputs into scratch arrays."""
 
     def __init__(self, pixels: _Pixels):
         self.pixels, self.size = pixels, pixels.size
 
-    def blocks(self, start: int, stop: int) -> Iterator[Block]:
-        buffer = _stack_buffer(_BLOCK)
-        for s in range(start, stop, _BLOCK):
-            yield self.pixels.select(slice(s, min(s + _BLOCK, stop)), out=buffer)
+    def blocks(self, scratch: _Scratch) -> Iterator[Block]:
+        for s in range(0, self.size, _BLOCK):
+            yield self.pixels.select(slice(s, s + _BLOCK), scratch)
 
 
 @dataclass
@@ -195,38 +229,51 @@ def _moments(S: np.ndarray, centre) -> Moments | None:
     return Moments(m.weight, m.mu_p + centre[0], m.mu_q + centre[1], m.ss_p, m.ss_q, m.H)
 
 
-def _sums(blocks: Iterator[Block], residual_map: np.ndarray | None, delta: float) -> tuple[np.ndarray, int, int]:
-    """Accumulate over ``blocks``: S[0] inlier sums (base weights; all points when residual_map is
-    None) and S[1] outlier sums (Huber weights w0 delta / r), with the valid and inlier counts.
+@np.errstate(invalid="ignore", over="ignore")     # raw non-finite pixels, rejected by the validity test
+def _sums(level, residual_map: np.ndarray | None, delta: float) -> tuple[np.ndarray, int, int]:
+    """Accumulate over the blocks of ``level``: S[0] inlier sums (base weights; all points when
+    residual_map is None) and S[1] outlier sums (Huber weights w0 delta / r), with the valid and
+    inlier counts.
 
     Huber weights are w0 on inliers and w0 delta / r on outliers, so the Huber sums are S[0] + S[1]
-    and S[1] only needs the (few) outlier columns.
+    and S[1] only needs the (few) outlier columns, gathered first; zeroing their w0 then leaves the
+    inlier weights for S[0].  Raw blocks are tested for validity here, with the squared residual as
+    probe (finite exactly where the coordinates are), and their invalid columns zeroed.
     """
     S = np.zeros((2, 7, 7))
     n_points = n_inliers = 0
-    for z, w0, valid in blocks:
-        n_points += w0.size if valid is None else int(np.count_nonzero(valid))
-        if residual_map is None:
-            S[0] += (z * w0) @ z.T
+    scratch = _Scratch(min(_BLOCK, level.size))
+    d2 = np.float32(delta * delta)
+    for z, w0, ok in level.blocks(scratch):
+        n = w0.size
+        zw = scratch.zw[:, :n]
+        if residual_map is None:                # only compacted levels start without a transform
+            n_points += n
+            S[0] += np.multiply(z, w0, out=zw) @ z.T
             continue
-        r = residual_map @ z
-        r2 = np.einsum("ij,ij->j", r, r)
-        inlier = r2 <= delta * delta
-        if valid is not None:
-            inlier &= valid
-        n_in = int(np.count_nonzero(inlier))
-        n_inliers += n_in
-        S[0] += (z * np.multiply(w0, inlier)) @ z.T
-        if n_in < w0.size:
-            out = np.flatnonzero(~inlier)
-            z_out = z[:, out]
+        if ok is None:                          # compacted pixels: weights into scratch (zeroed below)
+            np.copyto(scratch.f[0, :n], w0)
+            w0 = scratch.f[0, :n]
+        r = np.matmul(residual_map, z, out=zw[:3])
+        r2 = np.add.reduce(np.square(r, out=r), axis=0, out=scratch.f[1, :n])
+        n_valid = n
+        if ok is not None:
+            valid = _valid(r2, w0, ok, scratch.f[2, :n], scratch.b[1, :n])
+            n_valid = int(np.count_nonzero(valid))
+            if n_valid < n:
+                invalid = np.flatnonzero(~valid)
+                z[:6, invalid] = 0
+                w0[invalid] = 0
+        out = np.flatnonzero(np.greater(r2, d2, out=scratch.b[2, :n]))  # outliers and some invalid (w0 = 0)
+        n_out = out.size if n_valid == n else int(np.count_nonzero(valid[out]))
+        n_points += n_valid
+        n_inliers += n_valid - n_out
+        if out.size:
+            z_out = np.take(z, out, axis=1)
             S[1] += (z_out * (w0[out] * (np.float32(delta) / np.sqrt(r2[out])))) @ z_out.T
+            w0[out] = 0                         # now the base weights of the inliers
+        S[0] += np.multiply(z, w0, out=zw) @ z.T
     return S, n_points, n_inliers
-
-
-@functools.cache
-def _executor(threads: int) -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(threads, thread_name_prefix="g3t-align")
 
 
 def _pass(level, centre, T: Sim3 | None, delta: float) -> _Pass:
@@ -236,15 +283,7 @@ def _pass(level, centre, T: Sim3 | None, delta: float) -> _Pass:
         # r = y - (s R x + t_c) = [-s R | I | -t_c] z in the centred coordinates
         t_c = T.t + T.s * (T.R @ centre[0]) - centre[1]
         residual_map = np.hstack([-T.s * T.R, np.eye(3), -t_c[:, None]]).astype(np.float32)
-    n_blocks = -(-level.size // _BLOCK)
-    if _THREADS > 1 and n_blocks >= _PARALLEL_BLOCKS:
-        edges = [_BLOCK * (n_blocks * k // _THREADS) for k in range(_THREADS)] + [level.size]
-        parts = list(_executor(_THREADS).map(
-            lambda k: _sums(level.blocks(edges[k], edges[k + 1]), residual_map, delta), range(_THREADS)))
-    else:
-        parts = [_sums(level.blocks(0, level.size), residual_map, delta)]
-    S = sum(p[0] for p in parts)
-    n_points, n_inliers = sum(p[1] for p in parts), sum(p[2] for p in parts)
+    S, n_points, n_inliers = _sums(level, residual_map, delta)
     if n_points == 0:
         raise InsufficientPointsError("no valid pixel")
     huber = _moments(S[0] + S[1], centre)
@@ -295,7 +334,7 @@ def align_pointmaps(src_points, src_conf, dst_points, dst_conf, mode: Literal["s
 
     levels: list = []
     if coarse_points and pixels.size > 2 * coarse_points:
-        subset = _CompactLevel(pixels, slice(None, None, pixels.size // coarse_points))
+        subset = _CompactLevel(pixels, _sample_runs(pixels.size, coarse_points))
         if subset.size >= max(_MIN_COARSE, need):
             levels = [subset, _StreamLevel(pixels)]
     if not levels:

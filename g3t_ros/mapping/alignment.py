@@ -2,7 +2,13 @@
 
 The pointmaps of the shared frames (same pixels, matched by source stamp) give
 ``T_old_new`` (new chunk frame -> old chunk frame) by Procrustes IRLS (``"sim3"``) or
-GA-Procrustes IRLS (``"simy3"``, gravity chunks).  An alignment is rejected, with a reason, when
+GA-Procrustes IRLS (``"simy3"``, gravity chunks).  Given the shared cameras' centres in both
+chunks, the translation is then re-solved (for the points' rotation and scale) to map the
+centroid of those centres rather than of the points: two gravity estimates that disagree by a
+small tilt cannot be reconciled by a rotation about y, and the points' fit then pivots the
+residual tilt about the scene centroid, shifting the cameras by tilt x scene depth (1 deg at 2 m
+is 3.5 cm); pivoting about the cameras keeps the chunk poses (the trajectory) consistent and
+leaves that residual on the far points.  An alignment is rejected, with a reason, when
 it has too few points, too small an inlier fraction, or a residual too large against the spread
 of the points.  Its noise model follows from the diagnostics (see ``edge_sigmas``).
 """
@@ -51,10 +57,14 @@ class AlignmentRejected(Exception):
         self.reason = reason
 
 
-def align_shared_frames(new_points, new_conf, old_points, old_conf, mode: str,
-                        limits: AlignmentLimits) -> ChunkAlignment:
+def align_shared_frames(new_points, new_conf, old_points, old_conf, mode: str, limits: AlignmentLimits,
+                        new_centres=None, old_centres=None) -> ChunkAlignment:
     """Align the new chunk's pointmaps of the shared frames onto the old chunk's (same frames,
-    same pixels); raise AlignmentRejected with the reason."""
+    same pixels); raise AlignmentRejected with the reason.
+
+    ``new_centres`` / ``old_centres`` (K, 3): the centres of the cameras both chunks hold, in
+    each chunk's frame; when given, the translation maps their centroid (see the module
+    docstring).  The diagnostics are those of the points' fit."""
     try:
         result = align_pointmaps(new_points, new_conf, old_points, old_conf, mode=mode,
                                  conf_rel_threshold=limits.conf_rel_threshold,
@@ -71,7 +81,11 @@ def align_shared_frames(new_points, new_conf, old_points, old_conf, mode: str,
         raise AlignmentRejected(f"inlier fraction {d.inlier_fraction:.2f} < {limits.min_inlier_fraction}")
     if not spread > 0 or d.residual_rms > limits.max_residual_rel * spread:
         raise AlignmentRejected(f"residual rms {d.residual_rms:.4g} > {limits.max_residual_rel} x spread {spread:.4g}")
-    return ChunkAlignment(result.T_dst_src.matrix(), int(d.n_points), float(d.inlier_fraction),
+    T_old_new = result.T_dst_src.matrix()
+    if new_centres is not None:
+        sR = T_old_new[:3, :3]
+        T_old_new[:3, 3] = np.mean(old_centres, axis=0) - sR @ np.mean(new_centres, axis=0)
+    return ChunkAlignment(T_old_new, int(d.n_points), float(d.inlier_fraction),
                           float(d.residual_rms), spread, bool(d.converged))
 
 

@@ -137,6 +137,15 @@ class LoopDetector:
                  best.query, best.match, best.source, best.similarity, best.inliers)
         return best
 
+    def release(self, candidate: LoopCandidate, radius: int) -> None:
+        """The loop chunk of ``candidate`` (returned by ``detect``) could not be built, e.g. the
+        backend cannot track the frames around its match: its query stops suppressing the
+        queries near it, and the keyframes within ``radius`` of the match stop being loop
+        matches (their frames are what failed)."""
+        self._accepted_queries.remove(candidate.query)
+        for index in range(max(0, candidate.match - radius), min(len(self), candidate.match + radius + 1)):
+            self.forget(index)
+
     def _spatial_neighbours(self, query: int, last: int) -> list[int]:
         if query not in self._centres:
             return []

@@ -21,7 +21,9 @@ Defined behaviour for bad input (never an exception out of ``add_chunk``):
 """
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import functools
 import logging
 import pathlib
 from dataclasses import dataclass, field
@@ -39,6 +41,24 @@ from g3t_ros.mapping.pose_graph import ROBUST_KERNELS, TIGHT_PRIOR_SIGMA, PoseGr
 log = logging.getLogger(__name__)
 
 
+@functools.cache
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (None without glibc)."""
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+def _release_free_heap() -> None:
+    """Hand the C heap's free pages back to the OS (glibc; a no-op elsewhere), after each chunk:
+    inserting its cloud and a batch solve's map merge allocate and free map-sized temporaries,
+    which glibc would otherwise keep resident (in the 2,000-keyframe soak RSS grew 1.12-1.37x
+    with the live heap flat)."""
+    if _malloc_trim() is not None:
+        _malloc_trim()(0)
+
+
 class MappingError(RuntimeError):
     """The pose graph could not be solved (should not happen with valid edges)."""
 
@@ -54,7 +74,12 @@ class MapperConfig:
     voxel_size: map voxel edge (map metres); map_conf_rel / map_conf_min: a pixel enters the map
         when conf > max(map_conf_min, map_conf_rel x median positive conf of its chunk).
     align_stride: pixel-grid subsampling of the stored pointmaps used for alignment.
+    align_store_max_mb: memory budget of those stored pointmaps (MiB); over it, chunks older than
+        the newest two sequential ones are thinned (duplicate frames, then pixels, then frames; see
+        ``chunk_store``) and the drops counted in ``stats``; 0 = keep everything.
     align_*: IRLS options and rejection thresholds (see ``alignment.AlignmentLimits``).
+    align_translation: "cameras" (an edge's translation maps the centroid of the shared cameras'
+        centres, see ``alignment``) or "points" (the points' centroid, the paper's Algorithm 1/2).
     sigma_floor, sigma_reference_points: noise model from diagnostics (see ``edge_sigmas``).
     loop_kernel / loop_kernel_param: M-estimator of edges touching a loop chunk (whitened units).
     batch_after_loop: full batch LM after a chunk that adds a loop edge (else iSAM2 only).
@@ -67,11 +92,13 @@ class MapperConfig:
     map_conf_rel: float = 0.5
     map_conf_min: float = 0.0
     align_stride: int = 4
+    align_store_max_mb: float = 256.0
     align_conf_rel: float = 0.1
     align_huber_delta: float = 0.1
     align_min_points: int = 200
     align_min_inlier_fraction: float = 0.3
     align_max_residual_rel: float = 0.1
+    align_translation: str = "cameras"
     sigma_floor: float = 1e-3
     sigma_reference_points: int = 1000
     loop_kernel: str = "cauchy"
@@ -89,8 +116,10 @@ class MapperConfig:
             self.fix_scale = choices[self.fix_scale.lower()]
         if self.mode not in ("ga", "sim3", "auto"):
             raise ValueError(f"mode must be 'ga', 'sim3' or 'auto', got {self.mode!r}")
-        if not self.voxel_size > 0 or self.align_stride < 1:
-            raise ValueError("voxel_size must be > 0 and align_stride >= 1")
+        if not self.voxel_size > 0 or self.align_stride < 1 or self.align_store_max_mb < 0:
+            raise ValueError("voxel_size must be > 0, align_stride >= 1 and align_store_max_mb >= 0")
+        if self.align_translation not in ("cameras", "points"):
+            raise ValueError(f"align_translation must be 'cameras' or 'points', got {self.align_translation!r}")
         if self.loop_kernel not in ROBUST_KERNELS:
             raise ValueError(f"loop_kernel must be one of {ROBUST_KERNELS}, got {self.loop_kernel!r}")
 
@@ -140,7 +169,8 @@ class Mapper:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Forget every chunk, edge and point (the configuration stays)."""
-        self.store = ChunkStore()
+        cfg = self.config
+        self.store = ChunkStore(round(cfg.align_store_max_mb * 2**20), min_frame_points=cfg.align_min_points)
         self.assembly = MapAssembly(self.config.voxel_size)
         self.graph: PoseGraph | None = None
         self.chunk_frame: str | None = None
@@ -162,7 +192,10 @@ class Mapper:
         out = dict(self._counts)
         out.update(chunks=len(self.store), edges=len(edges), loop_edges=sum(e.kind == "loop" for e in edges),
                    segments=len({self._root(c) for c in self._parent}), map_points=self.assembly.num_points(),
-                   group=self.group, fix_scale=self.graph.fix_scale if self.graph else None)
+                   group=self.group, fix_scale=self.graph.fix_scale if self.graph else None,
+                   align_store_bytes=self.store.nbytes, align_store_level=self.store.level,
+                   align_frames_dropped=self.store.counts["frames_dropped"],
+                   align_frames_coarsened=self.store.counts["frames_coarsened"])
         return out
 
     def _root(self, c: int) -> int:
@@ -227,6 +260,7 @@ class Mapper:
             return report
         self._insert(chunk, accepted, report)
         self._add_cloud(pred)
+        _release_free_heap()
         report.accepted = True
         if is_loop:
             self._counts["loops_accepted"] += 1
@@ -235,11 +269,16 @@ class Mapper:
     def _align_to_store(self, chunk: StoredChunk, report: ChunkReport) -> list:
         mode = self.graph.group
         accepted = []
-        for old_id, (idx_new, idx_old) in self.store.sharing(chunk.stamps).items():
+        for old_id, new_points, new_conf, old_points, old_conf in self.store.shared(chunk):
             old = self.store.chunks[old_id]
+            centres = {}
+            if self.config.align_translation == "cameras":
+                _, idx_new, idx_old = np.intersect1d(chunk.stamps, old.stamps, return_indices=True)
+                centres = dict(new_centres=chunk.T_chunk_cam[idx_new, :3, 3],
+                               old_centres=old.T_chunk_cam[idx_old, :3, 3])
             try:
-                alignment = align_shared_frames(chunk.points[idx_new], chunk.conf[idx_new], old.points[idx_old],
-                                                old.conf[idx_old], mode, self.config.limits())
+                alignment = align_shared_frames(new_points, new_conf, old_points, old_conf, mode, self.config.limits(),
+                                                **centres)
             except AlignmentRejected as err:
                 self._counts["alignments_rejected"] += 1
                 report.rejected.append((old_id, err.reason))
@@ -334,9 +373,7 @@ class Mapper:
         return {cid: self._T_map_world @ T for cid, T in self.graph.poses().items()}
 
     def _holder(self, stamp: int) -> tuple[int, int]:
-        holders = self.store.holders(stamp)
-        sequential = [c for c in holders if self.store.chunks[c].kind == "sequential"]
-        cid = max(sequential or holders)
+        cid = self.store.preferred_holder(stamp)
         return cid, int(np.flatnonzero(self.store.chunks[cid].stamps == stamp)[0])
 
     def trajectory(self) -> Trajectory:

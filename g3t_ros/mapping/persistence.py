@@ -5,8 +5,10 @@ either the old or the new state, never a half-written one):
 
 * ``mapper.json``: format version, configuration, counters, chunk metadata, the graph (group,
   fix_scale, node order, anchors, edges with measurement, sigmas and kernel);
-* ``arrays.npz``: per chunk stamps, T_chunk_cam, R_grav_cam, strided pointmaps and confidences,
-  its map cloud (chunk frame; colours packed r<<16 | g<<8 | b), and the graph's current estimate T_world_chunk.
+* ``arrays.npz``: per chunk stamps, T_chunk_cam, R_grav_cam, the strided pointmaps and
+  confidences of the frames it keeps them for (``kept``; its grid step and thinning level are in
+  its metadata, the chunk store's level and drop counts in ``mapper.json``), its map cloud (chunk
+  frame; colours packed r<<16 | g<<8 | b), and the graph's current estimate T_world_chunk.
 
 Loading rebuilds the graph with the saved estimate as its linearisation point, so the loaded
 mapper reports exactly the saved poses until the next chunk arrives.
@@ -23,7 +25,7 @@ import numpy as np
 from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class MapperStateError(ValueError):
@@ -37,13 +39,14 @@ def save_mapper(mapper, directory: str | pathlib.Path) -> pathlib.Path:
     chunks = []
     for cid, chunk in sorted(mapper.store.chunks.items()):
         chunks.append(chunk.meta())
-        for name in ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf"):
+        for name in ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf", "kept"):
             arrays[f"chunk{cid}_{name}"] = getattr(chunk, name)
     for cid, (xyz, rgb) in mapper.assembly.clouds.items():
         arrays[f"cloud{cid}_xyz"], arrays[f"cloud{cid}_rgb"] = xyz, rgb
     state = {"format_version": FORMAT_VERSION, "config": mapper.config.to_dict(), "counts": mapper._counts,
              "chunk_frame": mapper.chunk_frame, "T_map_world": mapper._T_map_world.tolist(),
-             "parent": {str(k): v for k, v in mapper._parent.items()}, "chunks": chunks, "graph": None}
+             "parent": {str(k): v for k, v in mapper._parent.items()}, "chunks": chunks, "graph": None,
+             "store": {"level": mapper.store.level, "counts": mapper.store.counts}}
     if graph is not None:
         for cid in graph.nodes:
             arrays[f"pose{cid}"] = graph.raw_pose(cid)
@@ -90,12 +93,15 @@ def load_mapper(directory: str | pathlib.Path):
     mapper.chunk_frame = state["chunk_frame"]
     mapper._T_map_world = np.array(state["T_map_world"])
     mapper._parent = {int(k): int(v) for k, v in state["parent"].items()}
+    mapper.store.level = state["store"]["level"]
+    mapper.store.counts.update(state["store"]["counts"])
     for meta in state["chunks"]:
         cid = meta["chunk_id"]
         mapper.store.add(StoredChunk(cid, meta["kind"], meta["frame"], meta["metric"],
                                      *(arrays[f"chunk{cid}_{n}"] for n in ("stamps", "T_chunk_cam", "R_grav_cam",
                                                                             "points", "conf")),
-                                     info=meta["info"]))
+                                     info=meta["info"], kept=arrays[f"chunk{cid}_kept"], grid=meta["grid"],
+                                     level=meta["level"]), thin=False)
         if f"cloud{cid}_xyz" in arrays:
             mapper.assembly.add_packed(cid, arrays[f"cloud{cid}_xyz"], arrays[f"cloud{cid}_rgb"])
     g = state["graph"]

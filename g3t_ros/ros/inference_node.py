@@ -111,6 +111,7 @@ class InferenceNode(Node):
         self._busy = False
         self._last_input = 0.0
         self._worker_seconds = 0.0  # wall time the worker spent in the pipeline and publishing
+        self._received_published = (0, 0, 0)  # _received() in the newest status message
 
         inputs = MutuallyExclusiveCallbackGroup()
         qos = input_qos(p["input_qos"], p["input_qos_depth"])
@@ -290,8 +291,13 @@ class InferenceNode(Node):
             self._K_info, self._K_info_size = K, size_hw
 
     def _on_pairing_timer(self) -> None:
+        """Release timed-out pairings; publish the status when input arrived since the last one
+        (depth / IMU callbacks do not publish it: a paced player learns of them within 50 ms)."""
         with self._lock:
             self._release()
+            received = self._received()
+        if received != self._received_published:
+            self._publish_status()
 
     def _on_status_timer(self) -> None:
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -465,10 +471,16 @@ class InferenceNode(Node):
         out["backend_failures"] = out.get("pipeline_backend_failures", 0)
         return out
 
+    def _received(self) -> tuple[int, int, int]:
+        """Called with the lock held: the input counters a paced player waits on."""
+        return self.counters["images_received"], self.counters["depth_received"], self.counters["imu_received"]
+
     def _publish_status(self) -> None:
         from std_msgs.msg import String
 
-        self._pub_status.publish(String(data=json.dumps(self.status())))
+        status = self.status()
+        self._received_published = (status["images_received"], status["depth_received"], status["imu_received"])
+        self._pub_status.publish(String(data=json.dumps(status)))
 
     def close(self) -> None:
         with self._lock:

@@ -159,6 +159,7 @@ class MapperNode(Node):
                 self._skip("chunks_dropped", f"chunk queue full ({self.p['queue_size']}): dropped chunk {old.chunk_id}")
             self._queue.append((pred, seq))
             self._wakeup.notify()
+        self._publish_status()  # chunks_received: a replay saves the map once every chunk is here
 
     def _journal(self, pred) -> int:
         """Journal a received chunk in state_dir; its journal number (0: no state_dir or the write failed)."""

@@ -120,6 +120,8 @@ MAPPER_PARAMS: tuple[Param, ...] = (
     Param("align_stride", 1, "Pixel-grid subsampling of the *received* pointmaps for alignment; 1 with the "
           "inference node's transport_stride 4 aligns on the pixels the offline mapper (align_stride 4) uses.",
           _at_least(1)),
+    Param("align_store_max_mb", 256.0, "Memory budget (MiB) of the stored alignment pointmaps; over it, old chunks "
+          "are thinned (duplicate frames, then pixels, then frames; counted); 0 = keep all.", _non_negative),
     Param("align_conf_rel", 0.1, "Alignment keeps pixels with conf above this fraction of the median.", _non_negative),
     Param("align_huber_delta", 0.1,
           "Huber threshold of the IRLS alignment (metres; the chunk's own units for non-metric backends).",
@@ -129,6 +131,9 @@ MAPPER_PARAMS: tuple[Param, ...] = (
           _non_negative),
     Param("align_max_residual_rel", 0.1, "Largest residual RMS / point spread for an alignment to be accepted.",
           _positive),
+    Param("align_translation", "cameras", "Translation of a chunk alignment: cameras (maps the centre of the shared "
+          "cameras, so a gravity tilt between chunks pivots about the cameras) or points (the points' centroid, "
+          "the paper's Algorithm 1/2).", _one_of("cameras", "points")),
     Param("sigma_floor", 1e-3, "Smallest edge noise sigma of the pose graph.", _positive),
     Param("sigma_reference_points", 1000, "Point count at which an edge gets its diagnostic sigma.", _at_least(1)),
     Param("loop_kernel", "cauchy", "Robust kernel of edges touching a loop chunk (a GTSAM M-estimator name).",

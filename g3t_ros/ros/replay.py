@@ -9,7 +9,8 @@ topic to ``DIR/recording/`` (ROS 2 bag, MCAP storage: open it in Foxglove), flus
 chunk, calls the mapper's ``~/save_map`` (``DIR/map.ply``, ``trajectory.txt``, ``chunks.json``,
 ``state/``), and when the bag carries ground truth (TUM ``/tf`` world -> kinect) or
 ``--groundtruth`` is given writes ``groundtruth.txt``, the metrics and ``report.md`` with figures.
-Node logs: ``DIR/logs/``.
+Node logs: ``DIR/logs/``.  The replay's processes run Fast DDS writers with a 50 ms heartbeat
+(``FASTDDS_PROFILE``) unless ``FASTDDS_DEFAULT_PROFILES_FILE`` names the user's own profiles.
 """
 from __future__ import annotations
 
@@ -23,6 +24,23 @@ import sys
 import threading
 import time
 
+
+# Fast DDS repairs a lost sample of a reliable topic when the writer's next periodic heartbeat
+# (default every 3 s) makes the reader ask for it again, and delivers nothing after it meanwhile:
+# one image fragment or IMU sample lost in a burst of 1 MB images stalled the replay for up to
+# 3 s.  The replay's processes use writers that send a heartbeat every 50 ms instead.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com">
+  <profiles>
+    <data_writer profile_name="g3t_replay_writer" is_default_profile="true">
+      <times>
+        <heartbeat_period><sec>0</sec><nanosec>50000000</nanosec></heartbeat_period>
+      </times>
+    </data_writer>
+  </profiles>
+</dds>
+"""
+FASTDDS_PROFILE_VARS = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
 
 OUTPUTS = ("trajectory.txt", "map.ply", "chunks.json", "state", "recording", "metrics.json", "logs", "report.md")
 
@@ -66,6 +84,23 @@ def run(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- node processes
+
+def use_replay_dds_profile() -> str | None:
+    """Make this process and the node processes it starts use FASTDDS_PROFILE (see above), unless
+    the user named a Fast DDS profiles file; call before this process's first rclpy.init (Fast
+    DDS reads the file once per process).  Returns the file used, None when the user's is kept."""
+    import tempfile
+
+    if any(os.environ.get(name) for name in FASTDDS_PROFILE_VARS):
+        return None
+    path = pathlib.Path(tempfile.gettempdir()) / f"g3t_ros_fastdds_{os.getuid()}.xml"
+    if not path.exists() or path.read_text() != FASTDDS_PROFILE:
+        staging = path.with_name(f"{path.name}.{os.getpid()}")
+        staging.write_text(FASTDDS_PROFILE)
+        os.replace(staging, path)  # atomic: a concurrent replay never reads half a file
+    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
+    return str(path)
+
 
 def node_command(node: str, params: dict) -> list[str]:
     cmd = [sys.executable, "-m", f"g3t_ros.ros.{node}", "--ros-args"]
@@ -135,7 +170,8 @@ def bag_groundtruth(bag: pathlib.Path):
 
 
 class _Watch:
-    """Latest JSON status of each node (filled by subscriptions)."""
+    """Latest JSON status of each node (filled by subscriptions); ``changed`` is notified on
+    each status message and answered service call, so that the replay's waits end at once."""
 
     def __init__(self, node):
         from std_msgs.msg import String
@@ -146,13 +182,22 @@ class _Watch:
 
         self.inference: dict = {}
         self.mapper: dict = {}
-        node.create_subscription(String, INFERENCE_STATUS, lambda m: setattr(self, "inference", json.loads(m.data)),
-                                 reliable_qos(10))
-        node.create_subscription(String, MAPPER_STATUS, lambda m: setattr(self, "mapper", json.loads(m.data)),
-                                 reliable_qos(10))
+        self.changed = threading.Condition()
+        node.create_subscription(String, INFERENCE_STATUS, lambda m: self._set("inference", m), reliable_qos(10))
+        node.create_subscription(String, MAPPER_STATUS, lambda m: self._set("mapper", m), reliable_qos(10))
+
+    def _set(self, name: str, msg) -> None:
+        status = json.loads(msg.data)
+        with self.changed:
+            setattr(self, name, status)
+            self.changed.notify_all()
+
+    def notify(self, _future=None) -> None:
+        with self.changed:
+            self.changed.notify_all()
 
 
-def _call(node, service: str, procs, timeout_s: float) -> str:
+def _call(node, service: str, procs, timeout_s: float, watch: _Watch) -> str:
     from std_srvs.srv import Trigger
 
     client = node.create_client(Trigger, service)
@@ -163,12 +208,8 @@ def _call(node, service: str, procs, timeout_s: float) -> str:
         if time.monotonic() > deadline:
             raise ReplayError(f"service {service} not available")
     future = client.call_async(Trigger.Request())
-    while not future.done():
-        for p in procs:
-            p.check()
-        if time.monotonic() > deadline:
-            raise ReplayError(f"service {service} did not answer within {timeout_s:.0f} s")
-        time.sleep(0.05)
+    future.add_done_callback(watch.notify)
+    _wait_until(future.done, procs, max(0.0, deadline - time.monotonic()), f"{service} to answer", watch.changed)
     result = future.result()
     if not result.success:
         raise ReplayError(f"{service} failed: {result.message}")
@@ -204,6 +245,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                         "pairing_timeout_s": 10.0}  # the player delivers every stream: wait for it
     inference_params.update(extra_inference_params or {})
     mapper_params = {"use_sim_time": True, "mode": mode, "save_dir": str(out.resolve())}
+    use_replay_dds_profile()
     procs = [NodeProcess("mapper_node", mapper_params, out / "logs"),
              NodeProcess("inference_node", inference_params, out / "logs")]
     rclpy.init()
@@ -247,19 +289,19 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
         sent = {key: play.per_topic.get(topic, 0) for topic, key in received.items()}
         try:
             _wait_until(lambda: all(watch.inference.get(k, 0) >= n for k, n in sent.items()), procs, 60,
-                        "the inference node to receive every played message")
+                        "the inference node to receive every played message", watch.changed)
         except ReplayError:
             log(f"  warning: inference node received {({k: watch.inference.get(k) for k in sent})} of {sent}")
         phases = {"play": time.monotonic() - play_started}
-        flushed = json.loads(_call(node, "/inference_node/flush", procs, 300))
+        flushed = json.loads(_call(node, "/inference_node/flush", procs, 300, watch))
         phases["flush"] = time.monotonic() - play_started - sum(phases.values())
         total = flushed["chunks_published"] + flushed["loop_chunks_published"]
         # every chunk complete at the mapper (not just some of its parts) before the map is saved
         _wait_until(lambda: watch.mapper.get("chunks_received", 0) >= total,
-                    procs, 120, f"the mapper to receive {total} chunks")
+                    procs, 120, f"the mapper to receive {total} chunks", watch.changed)
         phases["mapper_catch_up"] = time.monotonic() - play_started - sum(phases.values())
         maps_before = recorder.counts.get("/g3t/map", 0)
-        saved = _call(node, "/mapper_node/save_map", procs, 600)
+        saved = _call(node, "/mapper_node/save_map", procs, 600, watch)
         end_to_end_s = time.monotonic() - play_started
         phases["save_map"] = end_to_end_s - sum(phases.values())
         _wait_until(lambda: watch.mapper.get("chunks_received", 0) >= total and not watch.mapper.get("busy"),
@@ -327,14 +369,18 @@ def _write_report(out: pathlib.Path, log) -> None:
         log(f"  report not written: {exc}")
 
 
-def _wait_until(predicate, procs, timeout_s: float, what: str) -> None:
+def _wait_until(predicate, procs, timeout_s: float, what: str, wake: threading.Condition | None = None) -> None:
+    """Poll ``predicate`` (under ``wake``, which wakes the wait early when notified) every 50 ms
+    at most, checking that the node processes live; ReplayError after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
-    while not predicate():
-        for p in procs:
-            p.check()
-        if time.monotonic() > deadline:
-            raise ReplayError(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(0.05)
+    wake = wake or threading.Condition()
+    with wake:
+        while not predicate():
+            for p in procs:
+                p.check()
+            if time.monotonic() > deadline:
+                raise ReplayError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+            wake.wait(timeout=0.05)
 
 
 def print_summary(metrics: dict, file=None) -> None:
