@@ -80,14 +80,15 @@ class _Scratch:
     def __init__(self, n: int):
         self.z = np.empty((7, n), np.float32)      # [src - c_src; dst - c_dst; 1]
         self.z[6] = 1.0
-        self.zw = np.empty((7, n), np.float32)     # residuals and their squares, then z times the inlier weights
-        self.f = np.empty((3, n), np.float32)      # base weights, squared residuals, temp / inlier weights
-        self.b = np.empty((3, n), bool)            # confidence test, validity, residual > delta
+        self.zw = np.empty((4, n), np.float32)     # residuals, then [w (src - c_src); w] (row 3: the weights)
+        self.f = np.empty((2, n), np.float32)      # squared residuals, temp
+        self.b = np.empty((3, n), bool)            # confidence test, validity, inliers
 
 
 # Blocks are (z, w0, ok): z (7, b) float32 = [src - c_src; dst - c_dst; 1], w0 (b,) float32 base
-# weights, ok (b,) bool the confidence test of raw pixels whose coordinates are still to be tested
-# (z and w0 are then scratch arrays that _sums may overwrite), or None for compacted valid pixels.
+# weights, ok (b,) bool the confidence test (both confidences above the threshold, base weight
+# finite) of raw pixels whose coordinates are still to be tested (z and w0 are then scratch arrays
+# that _sums may overwrite), or None for compacted valid pixels.
 Block = tuple[np.ndarray, np.ndarray, "np.ndarray | None"]
 
 
@@ -115,7 +116,7 @@ class _Pixels:
         without confidences)."""
         p, q = _rows(self.P, sl), _rows(self.Q, sl)
         n = p.shape[0]
-        z, w0, ok = scratch.z[:, :n], scratch.f[0, :n], scratch.b[0, :n]
+        z, w0, ok = scratch.z[:, :n], scratch.zw[3, :n], scratch.b[0, :n]
         for rows, points in ((z[:3], p), (z[3:6], q)):
             if cv2.transpose(points, dst=rows) is not rows:     # written in place, or a new array
                 raise GeometryError("cv2.transpose did not write into the block")
@@ -127,20 +128,14 @@ class _Pixels:
             return z, w0, ok
         if len(confs) == 2:                     # sqrt(c_src * c_dst), a missing confidence counts as 1
             np.multiply(*confs, out=w0)
-            low = np.minimum(*confs, out=scratch.f[2, :n])
+            low = np.minimum(*confs, out=scratch.f[1, :n])
         else:
             low = confs[0]
             np.copyto(w0, low)
         np.sqrt(w0, out=w0)
-        return z, w0, np.greater(low, self.threshold, out=ok)
-
-
-def _valid(probe: np.ndarray, w0: np.ndarray, ok: np.ndarray, tmp: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """Pixels passing the confidence test ``ok`` whose base weight and ``probe`` (finite exactly
-    where all six coordinates are) are finite."""
-    valid = np.isfinite(np.add(probe, w0, out=tmp), out=out)
-    valid &= ok
-    return valid
+        ok = np.greater(low, self.threshold, out=ok)
+        ok &= np.isfinite(w0, out=scratch.b[1, :n])
+        return z, w0, ok
 
 
 def _sample_runs(size: int, count: int) -> slice | np.ndarray:
@@ -184,19 +179,25 @@ def _median_positive(sample: np.ndarray) -> float:
 
 
 class _CompactLevel:
-    """The valid pixels among a selection, compacted into one (7, n) array."""
+    """The valid pixels among a selection (a slice or indices), compacted block by block."""
 
-    def __init__(self, pixels: _Pixels, sl):
-        scratch = _Scratch(len(range(*sl.indices(pixels.size))) if isinstance(sl, slice) else sl.size)
-        z, w0, ok = pixels.select(sl, scratch)
-        valid = _valid(np.add.reduce(z[:6], axis=0), w0, ok, scratch.f[2], scratch.b[1])
-        if not valid.all():
-            z, w0 = np.compress(valid, z, axis=1), w0[valid]
-        self.z, self.w0, self.size = z, w0, w0.size
+    def __init__(self, pixels: _Pixels, sl, scratch: _Scratch):
+        rows = range(*sl.indices(pixels.size)) if isinstance(sl, slice) else sl
+        self._blocks: list[tuple[np.ndarray, np.ndarray]] = []
+        for s in range(0, len(rows), _BLOCK):
+            part = rows[s:s + _BLOCK]
+            z, w0, ok = pixels.select(slice(part.start, part.stop, part.step) if isinstance(part, range) else part,
+                                      scratch)
+            probe = np.add.reduce(z[:6], axis=0, out=scratch.f[1, :w0.size])   # finite where the coordinates are
+            valid = np.isfinite(probe, out=scratch.b[2, :w0.size])
+            valid &= ok
+            if valid.any():
+                self._blocks.append((np.compress(valid, z, axis=1), w0[valid]))
+        self.size = sum(w0.size for _, w0 in self._blocks)
 
     def blocks(self, scratch: _Scratch) -> Iterator[Block]:
-        for s in range(0, self.size, _BLOCK):
-            yield self.z[:, s:s + _BLOCK], self.w0[s:s + _BLOCK], None
+        for z, w0 in self._blocks:
+            yield z, w0, None
 
 
 class _StreamLevel:
@@ -221,77 +222,106 @@ class _Pass:
     n_inliers: int
 
 
-def _moments(S: np.ndarray, centre) -> Moments | None:
-    """Moments from ``S = sum w z z^T`` (7, 7) of z = [x; y; 1] centred on ``centre``."""
-    if not S[6, 6] > 0:
-        return None
-    m = Moments.from_sums(S[6, 6], S[:3, 6], S[3:6, 6], np.trace(S[:3, :3]), np.trace(S[3:6, 3:6]), S[:3, 3:6])
-    return Moments(m.weight, m.mu_p + centre[0], m.mu_q + centre[1], m.ss_p, m.ss_q, m.H)
+@dataclass
+class _Sums:
+    """Weighted sums about the centre, float64: ``G = sum w [x; 1] [y; 1]^T`` (4, 4) of the centred
+    src and dst points x, y, and ``xx = sum w |x|^2``, ``yy = sum w |y|^2``."""
+
+    G: np.ndarray
+    xx: float
+    yy: float
+
+    @classmethod
+    def of_outer(cls, S: np.ndarray) -> "_Sums":
+        """From ``S = sum w z z^T`` (7, 7) of z = [x; y; 1]."""
+        return cls(S[np.ix_([0, 1, 2, 6], [3, 4, 5, 6])], float(np.trace(S[:3, :3])), float(np.trace(S[3:6, 3:6])))
+
+    def __add__(self, other: "_Sums") -> "_Sums":
+        return _Sums(self.G + other.G, self.xx + other.xx, self.yy + other.yy)
+
+    def moments(self, centre) -> Moments | None:
+        G = self.G
+        if not G[3, 3] > 0:
+            return None
+        m = Moments.from_sums(G[3, 3], G[:3, 3], G[3, :3], self.xx, self.yy, G[:3, :3])
+        return Moments(m.weight, m.mu_p + centre[0], m.mu_q + centre[1], m.ss_p, m.ss_q, m.H)
 
 
 @np.errstate(invalid="ignore", over="ignore")     # raw non-finite pixels, rejected by the validity test
-def _sums(level, residual_map: np.ndarray | None, delta: float) -> tuple[np.ndarray, int, int]:
-    """Accumulate over the blocks of ``level``: S[0] inlier sums (base weights; all points when
-    residual_map is None) and S[1] outlier sums (Huber weights w0 delta / r), with the valid and
-    inlier counts.
+def _sums(level, residual_map: np.ndarray, delta: float, scratch: _Scratch) -> tuple[_Sums, _Sums, int, int]:
+    """Accumulate over the blocks of ``level`` with the residuals ``r = residual_map z``: the inlier
+    sums (base weights of the valid pixels with |r| <= delta) and the outlier sums (Huber weights
+    w0 delta / |r|), with the valid and inlier counts.
 
-    Huber weights are w0 on inliers and w0 delta / r on outliers, so the Huber sums are S[0] + S[1]
-    and S[1] only needs the (few) outlier columns, gathered first; zeroing their w0 then leaves the
-    inlier weights for S[0].  Raw blocks are tested for validity here, with the squared residual as
-    probe (finite exactly where the coordinates are), and their invalid columns zeroed.
+    Huber weights are w0 on inliers and w0 delta / |r| on outliers, so the Huber sums are the two
+    added, and the outlier sums only need the (few) other columns, gathered first; zeroing their
+    weights then leaves the inlier weights.  Raw blocks are tested for validity among those columns,
+    with the squared residual as probe (finite exactly where the coordinates are), and their invalid
+    columns zeroed.  The inlier sums come from one (4, b) x (b, 4) product, ``xx`` from a dot
+    product and ``yy`` from ``sum w |r|^2``: with ``residual_map = [-A | I | -t]`` and A = s R,
+    ``|y|^2 = |r|^2 + 2 y.(A x) + 2 y.t - s^2 |x|^2 - 2 t.(A x) - |t|^2``.
     """
-    S = np.zeros((2, 7, 7))
+    G, xx, rr = np.zeros((4, 4)), 0.0, 0.0
+    S_out = np.zeros((7, 7))
     n_points = n_inliers = 0
-    scratch = _Scratch(min(_BLOCK, level.size))
-    d2 = np.float32(delta * delta)
+    d2, delta32 = np.float32(delta * delta), np.float32(delta)
     for z, w0, ok in level.blocks(scratch):
         n = w0.size
-        zw = scratch.zw[:, :n]
-        if residual_map is None:                # only compacted levels start without a transform
-            n_points += n
-            S[0] += np.multiply(z, w0, out=zw) @ z.T
-            continue
+        zw, r2, w = scratch.zw[:, :n], scratch.f[0, :n], scratch.zw[3, :n]
         if ok is None:                          # compacted pixels: weights into scratch (zeroed below)
-            np.copyto(scratch.f[0, :n], w0)
-            w0 = scratch.f[0, :n]
+            np.copyto(w, w0)
         r = np.matmul(residual_map, z, out=zw[:3])
-        r2 = np.add.reduce(np.square(r, out=r), axis=0, out=scratch.f[1, :n])
-        n_valid = n
+        np.add.reduce(np.square(r, out=r), axis=0, out=r2)
+        inliers = np.less_equal(r2, d2, out=scratch.b[1, :n])      # False where r2 is NaN
         if ok is not None:
-            valid = _valid(r2, w0, ok, scratch.f[2, :n], scratch.b[1, :n])
-            n_valid = int(np.count_nonzero(valid))
-            if n_valid < n:
-                invalid = np.flatnonzero(~valid)
-                z[:6, invalid] = 0
-                w0[invalid] = 0
-        out = np.flatnonzero(np.greater(r2, d2, out=scratch.b[2, :n]))  # outliers and some invalid (w0 = 0)
-        n_out = out.size if n_valid == n else int(np.count_nonzero(valid[out]))
+            inliers &= ok
+        rest = np.flatnonzero(np.logical_not(inliers, out=scratch.b[2, :n]))    # outliers and invalid
+        n_valid = n
+        if rest.size:
+            r2_rest = r2[rest]
+            outliers = rest
+            if ok is not None:
+                valid = np.isfinite(r2_rest)
+                valid &= ok[rest]
+                if not valid.all():
+                    invalid = rest[~valid]
+                    z[:6, invalid] = 0          # non-finite coordinates would spoil the products
+                    r2[invalid] = 0
+                    n_valid -= invalid.size
+                    outliers, r2_rest = rest[valid], r2_rest[valid]
+            if outliers.size:
+                z_out = np.take(z, outliers, axis=1)
+                S_out += (z_out * (w[outliers] * (delta32 / np.sqrt(r2_rest)))) @ z_out.T
+            w[rest] = 0                         # now the base weights of the inliers
         n_points += n_valid
-        n_inliers += n_valid - n_out
-        if out.size:
-            z_out = np.take(z, out, axis=1)
-            S[1] += (z_out * (w0[out] * (np.float32(delta) / np.sqrt(r2[out])))) @ z_out.T
-            w0[out] = 0                         # now the base weights of the inliers
-        S[0] += np.multiply(z, w0, out=zw) @ z.T
-    return S, n_points, n_inliers
+        n_inliers += n - rest.size
+        rr += float(np.dot(w, r2))
+        np.multiply(z[:3], w, out=zw[:3])
+        G += zw @ z[3:7].T
+        xx += float(np.vdot(zw[:3], z[:3]))
+    A, t = -residual_map[:, :3].astype(np.float64), -residual_map[:, 6].astype(np.float64)
+    yy = (rr + 2.0 * float(np.sum(A * G[:3, :3].T)) + 2.0 * float(t @ G[3, :3]) - float(np.sum(A * A)) / 3.0 * xx
+          - 2.0 * float(t @ (A @ G[:3, 3])) - float(t @ t) * G[3, 3])
+    return _Sums(G, xx, yy), _Sums.of_outer(S_out), n_points, n_inliers
 
 
-def _pass(level, centre, T: Sim3 | None, delta: float) -> _Pass:
+def _pass(level, centre, T: Sim3 | None, delta: float, scratch: _Scratch) -> _Pass:
     """Reweight at ``T`` (None: base weights only) and accumulate the weighted moments."""
-    residual_map = None
-    if T is not None:
+    if T is None:                               # r = y: all points are inliers, yy = sum w |r|^2
+        residual_map, delta = np.hstack([np.zeros((3, 3)), np.eye(3), np.zeros((3, 1))]), math.inf
+    else:
         # r = y - (s R x + t_c) = [-s R | I | -t_c] z in the centred coordinates
         t_c = T.t + T.s * (T.R @ centre[0]) - centre[1]
-        residual_map = np.hstack([-T.s * T.R, np.eye(3), -t_c[:, None]]).astype(np.float32)
-    S, n_points, n_inliers = _sums(level, residual_map, delta)
+        residual_map = np.hstack([-T.s * T.R, np.eye(3), -t_c[:, None]])
+    inliers, outliers, n_points, n_inliers = _sums(level, residual_map.astype(np.float32), delta, scratch)
     if n_points == 0:
         raise InsufficientPointsError("no valid pixel")
-    huber = _moments(S[0] + S[1], centre)
+    huber = (inliers + outliers).moments(centre)
     if huber is None:
         raise InsufficientPointsError("all weights are zero")
     if T is None:
         return _Pass(huber, None, n_points, n_points)
-    return _Pass(huber, _moments(S[0], centre), n_points, n_inliers)
+    return _Pass(huber, inliers.moments(centre), n_points, n_inliers)
 
 
 def _weighted_rms(m: Moments, T: Sim3) -> float:
@@ -328,28 +358,29 @@ def align_pointmaps(src_points, src_conf, dst_points, dst_conf, mode: Literal["s
     pixels = _Pixels(src_points, src_conf, dst_points, dst_conf, conf_rel_threshold)
     centre = tuple(c.astype(np.float64) for c in pixels.centre)
     need = max(3, min_points)
+    scratch = _Scratch(min(_BLOCK, pixels.size))
 
     def solve(m: Moments) -> Sim3:
         return m.solve_sim3() if mode == "sim3" else m.solve_simy3().to_sim3()  # exact y-rotation
 
     levels: list = []
     if coarse_points and pixels.size > 2 * coarse_points:
-        subset = _CompactLevel(pixels, _sample_runs(pixels.size, coarse_points))
+        subset = _CompactLevel(pixels, _sample_runs(pixels.size, coarse_points), scratch)
         if subset.size >= max(_MIN_COARSE, need):
             levels = [subset, _StreamLevel(pixels)]
     if not levels:
-        levels = [_CompactLevel(pixels, slice(None))]
+        levels = [_CompactLevel(pixels, slice(None), scratch)]
         if levels[0].size < need:
             raise InsufficientPointsError(f"{levels[0].size} valid pixels, need at least {need}")
 
-    current = _pass(levels[0], centre, None, huber_delta)
+    current = _pass(levels[0], centre, None, huber_delta, scratch)
     T = solve(current.huber)
     iterations, converged = 0, False
     for level in levels:
         trans_tol_abs = trans_tol * math.sqrt(current.huber.ss_q / current.huber.weight)
         converged = False
         for _ in range(max(1, max_iters)):
-            current = _pass(level, centre, T, huber_delta)
+            current = _pass(level, centre, T, huber_delta, scratch)
             T_new = solve(current.huber)
             iterations += 1
             converged = _update_small(T, T_new, rot_tol_deg, trans_tol_abs, scale_tol)

@@ -120,7 +120,8 @@ class InferenceNode(Node):
         if p["use_imu"]:
             imu_qos = input_qos(p["input_qos"], max(p["input_qos_depth"], 50))
             self.create_subscription(Imu, "imu", self._on_imu, imu_qos, callback_group=inputs)
-        self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos, callback_group=inputs)
+        if self._K_param is None:  # with intrinsics set, camera_info would be ignored anyway
+            self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos, callback_group=inputs)
         if p["use_depth"]:
             self.create_subscription(Image, "depth", self._on_depth, qos, callback_group=inputs)
         image_type = Image if p["image_transport"] == "raw" else CompressedImage

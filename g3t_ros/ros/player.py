@@ -28,7 +28,9 @@ from dataclasses import dataclass, field
 from g3t_ros.io.bag_layout import ROS1, ROS2, TUM_TOPICS, typestore
 from g3t_ros.io.errors import BagReadError, SourceNotFoundError
 
-CLOCK_PERIOD_NS = 10_000_000  # publish /clock at most every 10 ms of bag time
+# publish /clock at most every 25 ms of bag time (40 Hz, as ros2 bag play): every clock message
+# costs each use_sim_time node an executor cycle
+CLOCK_PERIOD_NS = 25_000_000
 STALE_STATUS_S = 0.3
 
 

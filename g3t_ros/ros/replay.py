@@ -267,7 +267,8 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
         _wait_until(lambda: node.count_subscribers("/g3t/chunk/points") > 1 and watch.inference and watch.mapper
                     and all(node.count_publishers(t) > 0 for t in ("/g3t/chunk/info", "/g3t/chunk/poses", "/g3t/map")),
                     procs, 60, "the nodes to start")
-        inputs = [t for t in TUM_REMAPS.values() if t in player.topics]
+        inputs = [t for name, t in TUM_REMAPS.items() if t in player.topics
+                  and not (name == "camera_info" and any(intrinsics))]  # not subscribed with intrinsics set
         player.wait_for_subscribers(inputs)
         log(f"replaying {bag.name} ({player.duration_s:.1f} s, topics {', '.join(inputs)}) "
             f"{'as fast as the pipeline keeps up' if rate == 0 else f'at {rate:g}x'}")
