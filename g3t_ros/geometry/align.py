@@ -17,14 +17,15 @@
    of 1 m, see ``g3t bench align --no-refit``); ``refit_inliers=False`` is VGGT-Long's IRLS.
 
 The work is float32, in one thread, over cache-sized blocks of ``_BLOCK`` pixels read straight
-from the inputs (no full-size copies): a block is z = [src - c_src; dst - c_dst; 1] (7, b), so one
-(3, 7) matrix product gives the residuals and one (7, b) x (b, 7) product the weighted moments
-``sum w z z^T`` (accumulated in float64 about the centre c near the data).  The validity of the
+from the inputs (no full-size copies, one work buffer for the whole call): a block is
+z = [src - c_src; dst - c_dst; 1] (7, b), so one (3, 7) matrix product gives the residuals and one
+(4, b) x (b, 4) product most weighted moments (accumulated in float64 about the centre c near the
+data; ``sum w |dst - c_dst|^2`` follows from the weighted squared residuals).  The validity of the
 coordinates is tested through the squared residual (finite exactly where they are), and invalid
 columns are zeroed.  Huber weights equal the base weights on inliers, so a reweighting pass sums
 the inliers with the base weights and adds the few outlier columns with their Huber weights; the
 inlier sums are then also the refit's.  (Splitting the blocks over threads was measured no faster:
-the GIL is held between the ~30 numpy calls of a block.)
+the GIL is held between the ~25 numpy calls of a block.)
 """
 from __future__ import annotations
 
@@ -82,7 +83,7 @@ class _Scratch:
         self.z[6] = 1.0
         self.zw = np.empty((4, n), np.float32)     # residuals, then [w (src - c_src); w] (row 3: the weights)
         self.f = np.empty((2, n), np.float32)      # squared residuals, temp
-        self.b = np.empty((3, n), bool)            # confidence test, validity, inliers
+        self.b = np.empty((3, n), bool)            # confidence test, inliers, temp
 
 
 # Blocks are (z, w0, ok): z (7, b) float32 = [src - c_src; dst - c_dst; 1], w0 (b,) float32 base
@@ -258,8 +259,8 @@ def _sums(level, residual_map: np.ndarray, delta: float, scratch: _Scratch) -> t
     weights then leaves the inlier weights.  Raw blocks are tested for validity among those columns,
     with the squared residual as probe (finite exactly where the coordinates are), and their invalid
     columns zeroed.  The inlier sums come from one (4, b) x (b, 4) product, ``xx`` from a dot
-    product and ``yy`` from ``sum w |r|^2``: with ``residual_map = [-A | I | -t]`` and A = s R,
-    ``|y|^2 = |r|^2 + 2 y.(A x) + 2 y.t - s^2 |x|^2 - 2 t.(A x) - |t|^2``.
+    product and ``yy`` from ``sum w |r|^2``: with ``residual_map = [-A | I | -t]`` and A = s R
+    (s^2 = |A|_F^2 / 3), ``|y|^2 = |r|^2 + 2 y.(A x) + 2 y.t - s^2 |x|^2 - 2 t.(A x) - |t|^2``.
     """
     G, xx, rr = np.zeros((4, 4)), 0.0, 0.0
     S_out = np.zeros((7, 7))
