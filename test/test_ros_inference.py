@@ -125,6 +125,31 @@ def test_missing_intrinsics_are_counted_and_the_node_keeps_running(ros_env, tmp_
     assert "no camera_info received on /camera/rgb/camera_info" in log
 
 
+def test_intrinsics_parameter_replaces_camera_info(ros_env, tmp_path):
+    """With ``intrinsics`` set the node does not subscribe to camera_info (a replay's player need
+    not feed it) and every chunk carries the parameter's K, whatever camera_info says."""
+    from g3t_ros.ros import convert
+
+    params = dict(PARAMS, use_imu=False, intrinsics=[30.0, 31.0, 8.0, 6.0])
+    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", params)
+    h = rh.FrameFeeder("inference_feeder_param_k")
+    try:
+        h.wait_connected(proc, inputs=("image", "depth"))
+        assert h.pub["info"].get_subscription_count() == 0
+        h.publish_info()  # K_TEST: must not be used
+        for k in range(10):  # keyframes 0 2 4 6 8: chunk 0 holds 0 2 4 6
+            h.publish_depth(k, T0 + k * DT)
+            h.publish_image(k, T0 + k * DT)
+        rh.spin_until(h.node, lambda: all(h.got[k] for k in ("points", "poses", "info")), 20,
+                      "a chunk", [proc])
+        pred = convert.chunk_from_messages(h.got["points"][0], h.got["poses"][0], h.got["info"][0])
+    finally:
+        h.close()
+        rc = rh.stop_node(proc)
+    assert rc == 0, (tmp_path / "inference.log").read_text()
+    np.testing.assert_allclose(pred.intrinsics[0], [[15, 0, 4], [0, 15.5, 3], [0, 0, 1]])  # stride 2
+
+
 def test_invalid_parameters_stop_the_node_with_one_clear_message(ros_env, tmp_path):
     import subprocess
     import sys

@@ -2,7 +2,8 @@
 
 Inputs (relative names, remapped by default to the TUM topics; remap with ``-r image:=...``):
 ``image`` (sensor_msgs/Image, or CompressedImage with ``image_transport:=compressed``),
-``depth`` (Image 32FC1 / 16UC1), ``camera_info`` (CameraInfo), ``imu`` (Imu).
+``depth`` (Image 32FC1 / 16UC1), ``camera_info`` (CameraInfo; not subscribed while parameter
+``intrinsics`` is set), ``imu`` (Imu).
 
 Flow: every callback skips stamps more than 60 s ahead of the node clock (``stamps_in_future``;
 the clock is ROS time, so a replay with ``use_sim_time`` compares with the bag's ``/clock``), the

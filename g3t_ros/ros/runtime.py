@@ -69,12 +69,7 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
         except (ParameterError, ValueError, ImportError, BackendError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        import os
-        if os.environ.get("H44_EVENTS"):
-            from rclpy.experimental import EventsExecutor
-            executor = EventsExecutor()
-        else:
-            executor = MultiThreadedExecutor(num_threads=threads)
+        executor = MultiThreadedExecutor(num_threads=threads)
         executor.add_node(node)
         try:
             executor.spin()
