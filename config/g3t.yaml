@@ -92,9 +92,10 @@ mapper_node:
     align_min_inlier_fraction: 0.3
     # Largest residual RMS / point spread for an alignment to be accepted.
     align_max_residual_rel: 0.1
-    # Translation of a chunk alignment: cameras (maps the centre of the shared cameras, so a gravity tilt
-    # between chunks pivots about the cameras) or points (the points' centroid, the paper's Algorithm 1/2).
-    align_translation: cameras
+    # Translation of a chunk alignment: points (the points' centroid, the paper's Algorithm 1/2) or
+    # cameras (the centre of the shared cameras, so a gravity tilt between chunks pivots about the
+    # cameras; for cameras that mostly rotate in place).
+    align_translation: points
     # Smallest edge noise sigma of the pose graph.
     sigma_floor: 0.001
     # Point count at which an edge gets its diagnostic sigma.

@@ -78,8 +78,10 @@ class MapperConfig:
         the newest two sequential ones are thinned (duplicate frames, then pixels, then frames; see
         ``chunk_store``) and the drops counted in ``stats``; 0 = keep everything.
     align_*: IRLS options and rejection thresholds (see ``alignment.AlignmentLimits``).
-    align_translation: "cameras" (an edge's translation maps the centroid of the shared cameras'
-        centres, see ``alignment``) or "points" (the points' centroid, the paper's Algorithm 1/2).
+    align_translation: "points" (an edge's translation maps the points' centroid, the paper's
+        Algorithm 1/2) or "cameras" (the centroid of the shared cameras' centres, see
+        ``alignment``: better when the camera mostly rotates in place, e.g. freiburg1_rpy, worse
+        on hand-held paths that translate).
     sigma_floor, sigma_reference_points: noise model from diagnostics (see ``edge_sigmas``).
     loop_kernel / loop_kernel_param: M-estimator of edges touching a loop chunk (whitened units).
     batch_after_loop: full batch LM after a chunk that adds a loop edge (else iSAM2 only).
@@ -98,7 +100,7 @@ class MapperConfig:
     align_min_points: int = 200
     align_min_inlier_fraction: float = 0.3
     align_max_residual_rel: float = 0.1
-    align_translation: str = "cameras"
+    align_translation: str = "points"
     sigma_floor: float = 1e-3
     sigma_reference_points: int = 1000
     loop_kernel: str = "cauchy"

@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overlap", type=int, default=7)
     parser.add_argument("--keyframe-every", type=int, default=5)
     parser.add_argument("--voxel-size", type=float, default=0.02, help="map voxel size (m)")
+    parser.add_argument("--align-translation", choices=("points", "cameras"), default="points",
+                        help="chunk alignment translation: points (the paper's) or cameras (for cameras that "
+                             "mostly rotate in place)")
     parser.add_argument("--fix-scale", choices=("auto", "yes", "no"), default="auto",
                         help="hold chunk scale at 1 (auto: for metric backends)")
     parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
@@ -128,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         pipeline = InferencePipeline(backend, PipelineConfig(chunk_size=args.chunk_size, overlap=args.overlap,
                                                              keyframe_every=args.keyframe_every,
                                                              loops=not args.no_loops))
-        mapper = Mapper(MapperConfig(mode=args.mode, fix_scale=fix_scale, voxel_size=args.voxel_size))
+        mapper = Mapper(MapperConfig(mode=args.mode, fix_scale=fix_scale, voxel_size=args.voxel_size,
+                                     align_translation=args.align_translation))
     except (ValueError, TypeError, OSError) as err:  # TypeError: a keyword the backend does not take
         print(f"g3t map: {err}", file=sys.stderr)
         return 2

@@ -131,9 +131,9 @@ MAPPER_PARAMS: tuple[Param, ...] = (
           _non_negative),
     Param("align_max_residual_rel", 0.1, "Largest residual RMS / point spread for an alignment to be accepted.",
           _positive),
-    Param("align_translation", "cameras", "Translation of a chunk alignment: cameras (maps the centre of the shared "
-          "cameras, so a gravity tilt between chunks pivots about the cameras) or points (the points' centroid, "
-          "the paper's Algorithm 1/2).", _one_of("cameras", "points")),
+    Param("align_translation", "points", "Translation of a chunk alignment: points (the points' centroid, the "
+          "paper's Algorithm 1/2) or cameras (the centre of the shared cameras, so a gravity tilt between chunks "
+          "pivots about the cameras; for cameras that mostly rotate in place).", _one_of("points", "cameras")),
     Param("sigma_floor", 1e-3, "Smallest edge noise sigma of the pose graph.", _positive),
     Param("sigma_reference_points", 1000, "Point count at which an edge gets its diagnostic sigma.", _at_least(1)),
     Param("loop_kernel", "cauchy", "Robust kernel of edges touching a loop chunk (a GTSAM M-estimator name).",
