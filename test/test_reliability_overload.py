@@ -140,13 +140,14 @@ def test_overload_keeps_memory_bounded_counts_drops_and_keeps_the_newest(ros_env
     # Drop-oldest: the newest frames are the ones processed.
     index = {s: k for k, s in enumerate(stamps)}
     assert len(chunks) == processed - 1  # each processed keyframe after the first completes a chunk
-    # A chunk's newest frame lags the feeder by at most the queue, the frame in flight and one
-    # prediction (plus 0.5 s of delivery and scheduling jitter on a loaded 2-core machine),
-    # however long the burst (480 images).
-    for published_then, info in chunks:
-        if published_then < n_images:  # during the burst
-            lag = published_then - 1 - index[info["stamps"][-1]]
-            assert lag <= QUEUE_SIZE + 1 + (DELAY_S + 0.5) * RATE_HZ, (lag, info["chunk_id"])
+    # A chunk's newest frame lags the feeder by the queue, the frame in flight and one prediction
+    # (with 0.25 s for delivery), however long the burst (480 images; keeping the oldest frames
+    # instead would let the lag grow to hundreds): typically, and within 1 s more of scheduling
+    # jitter on a loaded 2-core machine for every chunk.
+    lags = [published_then - 1 - index[info["stamps"][-1]] for published_then, info in chunks
+            if published_then < n_images]  # during the burst
+    assert np.median(lags) <= QUEUE_SIZE + 1 + (DELAY_S + 0.25) * RATE_HZ, lags
+    assert max(lags) <= QUEUE_SIZE + 1 + (DELAY_S + 1.25) * RATE_HZ, lags
     processed_stamps = {s for _, info in chunks for s in info["stamps"]}
     assert set(stamps[-QUEUE_SIZE:]) <= processed_stamps
     assert chunks[-1][1]["stamps"][-1] == stamps[-1]
