@@ -195,3 +195,27 @@ def test_pipeline_emits_loop_chunk_with_frames_around_both_ends():
     for stamp in loops[0].stamps:  # every loop-chunk frame also lies in a sequential chunk
         assert any(stamp in s for s in sequential)
     assert pipeline.stats["loop_chunks"] == 1
+
+
+def test_a_loop_chunk_the_backend_cannot_build_frees_nearby_queries():
+    class NoLoopBackend(RecordingBackend):
+        def predict(self, frames, chunk_id, kind="sequential"):
+            if kind == "loop":
+                self.calls.append((chunk_id, kind, [f.stamp_ns for f in frames]))
+                raise BackendError("cannot track the loop's frames")
+            return super().predict(frames, chunk_id, kind)
+
+    images = [textured(200 + i, 120, 160) for i in range(40)]
+    images[34] = _shifted(images[5], 4, 2)   # revisit of keyframe 5: its loop chunk fails
+    images[36] = _shifted(images[12], 3, 3)  # within NMS of 34: only tried once 34 is released
+    backend = NoLoopBackend()
+    config = PipelineConfig(chunk_size=8, overlap=2, keyframe_every=1, loop_chunk_size=3,
+                            loop=LoopConfig(min_gap_keyframes=12, nms_keyframes=5))
+    pipeline = InferencePipeline(backend, config)
+    out = []
+    for i, img in enumerate(images):
+        out += pipeline.push(Frame(1_000 + i, img, np.full(img.shape[:2], 2.0, np.float32), K=np.eye(3)))
+    out += pipeline.flush()
+    loop_calls = [stamps for _, kind, stamps in backend.calls if kind == "loop"]
+    assert loop_calls == [[1_004, 1_005, 1_006, 1_033, 1_034, 1_035], [1_011, 1_012, 1_013, 1_035, 1_036, 1_037]]
+    assert not [p for p in out if p.kind == "loop"] and pipeline.stats["loop_chunks"] == 0
