@@ -107,8 +107,9 @@ def test_missing_intrinsics_are_counted_and_the_node_keeps_running(ros_env, tmp_
         for k in range(6):
             h.publish_depth(k, T0 + k * DT)
             h.publish_image(k, T0 + k * DT)
-        rh.spin_until(h.node, lambda: h.status().get("no_intrinsics") == 2, 20,
-                      "2 keyframes to be skipped for lack of intrinsics", [proc])
+        # keyframes 0, 2, 4 (the last one paired at once or after pairing_timeout_s, 0.5 s)
+        rh.spin_until(h.node, lambda: h.status().get("no_intrinsics") == 3, 20,
+                      "3 keyframes to be skipped for lack of intrinsics", [proc])
         h.publish_info()  # now intrinsics are known: frames flow again
         rh.spin_for(h.node, 0.5)
         for k in range(6, 16):

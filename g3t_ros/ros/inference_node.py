@@ -62,7 +62,6 @@ def load_backend(name: str, params: dict):
 
 class InferenceNode(Node):
     def __init__(self, **kwargs):
-        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path
@@ -75,7 +74,7 @@ class InferenceNode(Node):
         from g3t_ros.pipeline import InferencePipeline, PipelineConfig
         from g3t_ros.ros.pairing import FramePairer
         from g3t_ros.ros.params import INFERENCE_PARAMS, declare
-        from g3t_ros.ros.runtime import input_qos, reliable_qos
+        from g3t_ros.ros.runtime import ServiceOffload, input_qos, reliable_qos
 
         super().__init__("inference_node", **kwargs)
         p = self.p = declare(self, INFERENCE_PARAMS)
@@ -114,19 +113,18 @@ class InferenceNode(Node):
         self._worker_seconds = 0.0  # wall time the worker spent in the pipeline and publishing
         self._received_published = (0, 0, 0)  # _received() in the newest status message
 
-        inputs = MutuallyExclusiveCallbackGroup()
         qos = input_qos(p["input_qos"], p["input_qos_depth"])
         # Created in this order so that the executor serves IMU, camera_info and depth before the
         # colour images waiting for them.
         if p["use_imu"]:
             imu_qos = input_qos(p["input_qos"], max(p["input_qos_depth"], 50))
-            self.create_subscription(Imu, "imu", self._on_imu, imu_qos, callback_group=inputs)
+            self.create_subscription(Imu, "imu", self._on_imu, imu_qos)
         if self._K_param is None:  # with intrinsics set, camera_info would be ignored anyway
-            self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos, callback_group=inputs)
+            self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
         if p["use_depth"]:
-            self.create_subscription(Image, "depth", self._on_depth, qos, callback_group=inputs)
+            self.create_subscription(Image, "depth", self._on_depth, qos)
         image_type = Image if p["image_transport"] == "raw" else CompressedImage
-        self.create_subscription(image_type, "image", self._on_image, qos, callback_group=inputs)
+        self.create_subscription(image_type, "image", self._on_image, qos)
         # Chunks are kept for subscribers that join late (a mapper or recorder started after this
         # node, or restarted): RELIABLE + TRANSIENT_LOCAL, the newest chunk_history chunks.
         chunk_qos = reliable_qos(p["chunk_history"], latched=True)
@@ -136,9 +134,10 @@ class InferenceNode(Node):
         self._pub_gravity = self.create_publisher(PoseStamped, "/g3t/camera_to_gravity", reliable_qos(100))
         self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10))
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
-        self.create_service(Trigger, "~/flush", self._on_flush, callback_group=MutuallyExclusiveCallbackGroup())
-        self.create_timer(0.05, self._on_pairing_timer, callback_group=inputs, clock=steady_clock())
-        self.create_timer(1.0, self._on_status_timer, callback_group=inputs, clock=steady_clock())
+        self._offload = ServiceOffload(self)
+        self._offload.create_service(Trigger, "~/flush", self._on_flush)
+        self.create_timer(0.05, self._on_pairing_timer, clock=steady_clock())
+        self.create_timer(1.0, self._on_status_timer, clock=steady_clock())
         self._skip = CountingWarner(self.get_logger(), self.counters)
         self._pairer = FramePairer(int(p["depth_tolerance_s"] * 1e9), int(p["imu_window_s"] * 1e9),
                                    p["pairing_timeout_s"], use_depth=p["use_depth"], use_imu=p["use_imu"],
@@ -202,7 +201,6 @@ class InferenceNode(Node):
             if self._selector.skipped_stamps == skipped:  # rejected stamps are logged by the selector
                 self._pairer.add_image(stamp, msg if is_keyframe else None)
             self._release()
-        self._publish_status()
 
     def _stamp_ok(self, stream: str, stamp: int) -> bool:
         """Called with the lock held.  False (logged, counted) for a stamp more than
@@ -294,7 +292,7 @@ class InferenceNode(Node):
 
     def _on_pairing_timer(self) -> None:
         """Release timed-out pairings; publish the status when input arrived since the last one
-        (depth / IMU callbacks do not publish it: a paced player learns of them within 50 ms)."""
+        (the input callbacks do not publish it: a paced player learns of new input within 50 ms)."""
         with self._lock:
             self._release()
             received = self._received()
@@ -318,10 +316,11 @@ class InferenceNode(Node):
         return Header(stamp=self.get_clock().now().to_msg())
 
     def _on_flush(self, request, response):
-        # Messages still queued for the input callbacks (another callback group) may complete the
-        # pending images: wait until the inputs have been quiet for 0.3 s (at most pairing_timeout_s).
+        """(ServiceOffload thread.)  Messages still queued for the input callbacks may complete
+        the pending images: wait until the inputs have been quiet for 0.3 s (at most
+        pairing_timeout_s), then predict the last partial chunk and answer once it is published."""
         deadline = time.monotonic() + self.p["pairing_timeout_s"]
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and self._running:
             with self._lock:
                 self._release()
                 if not self._pairer.pending or time.monotonic() - self._last_input > 0.3:
@@ -332,7 +331,7 @@ class InferenceNode(Node):
             self._flushed.clear()
             self._queue.append(_FLUSH)
             self._wakeup.notify()
-        response.success = self._flushed.wait(timeout=300.0)
+        response.success = self._flushed.wait(timeout=300.0) and self._running
         response.message = json.dumps(self.status())
         return response
 
@@ -489,6 +488,8 @@ class InferenceNode(Node):
             self._running = False
             self._wakeup.notify_all()
         self._worker.join(timeout=5.0)
+        self._flushed.set()  # a flush still waiting gets its answer: the node is stopping
+        self._offload.close()
 
 
 def main(argv=None) -> int:

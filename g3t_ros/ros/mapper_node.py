@@ -48,7 +48,6 @@ def mapper_config(p: dict):
 
 class MapperNode(Node):
     def __init__(self, **kwargs):
-        from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseStamped
         from nav_msgs.msg import Path
@@ -58,7 +57,7 @@ class MapperNode(Node):
 
         from g3t_ros.mapping.mapper import Mapper
         from g3t_ros.ros.params import MAPPER_PARAMS, declare
-        from g3t_ros.ros.runtime import reliable_qos
+        from g3t_ros.ros.runtime import ServiceOffload, reliable_qos
 
         super().__init__("mapper_node", **kwargs)
         p = self.p = declare(self, MAPPER_PARAMS)
@@ -88,24 +87,20 @@ class MapperNode(Node):
         self._chunk_seconds = {"chunk_seconds_last": 0.0, "chunk_seconds_max": 0.0}  # add_chunk wall time
         self._skip = CountingWarner(self.get_logger(), self.counters)
 
-        chunks = MutuallyExclusiveCallbackGroup()
         # Also receive the chunks published before this node (re)started: as many as can be queued.
         qos = reliable_qos(p["queue_size"], latched=True)
-        self.create_subscription(PointCloud2, "/g3t/chunk/points", lambda m: self._on_part("points", m), qos,
-                                 callback_group=chunks)
-        self.create_subscription(Path, "/g3t/chunk/poses", lambda m: self._on_part("poses", m), qos,
-                                 callback_group=chunks)
-        self.create_subscription(String, "/g3t/chunk/info", lambda m: self._on_part("info", m), qos,
-                                 callback_group=chunks)
+        self.create_subscription(PointCloud2, "/g3t/chunk/points", lambda m: self._on_part("points", m), qos)
+        self.create_subscription(Path, "/g3t/chunk/poses", lambda m: self._on_part("poses", m), qos)
+        self.create_subscription(String, "/g3t/chunk/info", lambda m: self._on_part("info", m), qos)
         self._pub_map = self.create_publisher(PointCloud2, "/g3t/map", reliable_qos(1, latched=True))
         self._pub_path = self.create_publisher(Path, "/g3t/path", reliable_qos(1, latched=True))
         self._pub_pose = self.create_publisher(PoseStamped, "/g3t/pose", reliable_qos(10))
         self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10))
         self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
-        services = MutuallyExclusiveCallbackGroup()
-        self.create_service(Trigger, "~/reset", self._on_reset, callback_group=services)
-        self.create_service(Trigger, "~/save_map", self._on_save, callback_group=services)
-        self.create_timer(1.0, self._on_timer, callback_group=chunks, clock=steady_clock())
+        self._offload = ServiceOffload(self)  # reset and save_map wait for the worker
+        self._offload.create_service(Trigger, "~/reset", self._on_reset)
+        self._offload.create_service(Trigger, "~/save_map", self._on_save)
+        self.create_timer(1.0, self._on_timer, clock=steady_clock())
         self._worker = threading.Thread(target=self._work, name="g3t_mapper_worker", daemon=True)
         self._worker.start()
         self.get_logger().info(f"mode {p['mode']}, voxel {p['voxel_size']}, map frame {p['map_frame_id']}, "
@@ -256,7 +251,7 @@ class MapperNode(Node):
         """Wait until every received chunk is mapped."""
         deadline = time.monotonic() + timeout_s
         with self._lock:
-            while self._queue or self._busy:
+            while (self._queue or self._busy) and self._running:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
@@ -339,6 +334,7 @@ class MapperNode(Node):
             self._running = False
             self._wakeup.notify_all()
         self._worker.join(timeout=5.0)
+        self._offload.close()
 
 
 def main(argv=None) -> int:

@@ -222,7 +222,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
     """Run the whole replay (see the module docstring); returns the metrics dict also written to
     ``out/metrics.json``.  Raises InputError for a bad bag, ReplayError when a node fails."""
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
     from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
@@ -250,7 +250,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
              NodeProcess("inference_node", inference_params, out / "logs")]
     rclpy.init()
     node = rclpy.create_node("g3t_replay")
-    executor = MultiThreadedExecutor(num_threads=2)
+    executor = SingleThreadedExecutor()  # see runtime.spin_node
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()

@@ -49,14 +49,18 @@ def input_qos(kind: str, depth: int):
     return reliable_qos(depth)
 
 
-def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str] | None = None,
-              threads: int = 2) -> int:
-    """rclpy.init, build the node, spin a multi-threaded executor until SIGINT or shutdown.
+def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str] | None = None) -> int:
+    """rclpy.init, build the node, spin it until SIGINT or shutdown.
+
+    The executor is single-threaded: rclpy's MultiThreadedExecutor (9.x) re-queues callbacks that
+    have not started yet and then spins without waiting, which cost the nodes most of a CPU core
+    at 300 messages/s.  Heavy work runs on the nodes' worker threads, blocking service work
+    through ``ServiceOffload``, so that the executor only takes messages.
 
     ``make_node()`` may raise ``g3t_ros.ros.params.ParameterError``, ValueError or BackendError
     (e.g. a bad checkpoint) for a bad configuration: it is printed as one line and the exit code is 2."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from g3t_ros.backends.base import BackendError
     from g3t_ros.ros.params import ParameterError
@@ -69,7 +73,7 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
         except (ParameterError, ValueError, ImportError, BackendError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2
-        executor = MultiThreadedExecutor(num_threads=threads)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         try:
             executor.spin()
@@ -81,6 +85,54 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+class ServiceOffload:
+    """Services whose callbacks block (wait for a worker, write files) without blocking the executor.
+
+    ``offload.create_service(Trigger, "~/save_map", fn)``: each request runs ``fn(request,
+    response)`` on one helper thread (the requests of all the node's offloaded services in
+    arrival order, never two at once) while the executor goes on taking messages; an async
+    callback awaits it and a guard condition wakes the executor to send the response.  Services
+    and guard share a reentrant callback group: a pending request holds no group that the node's
+    other callbacks (default group) need.  An exception in ``fn`` is logged and answered with
+    ``success=False``."""
+
+    def __init__(self, node):
+        from concurrent.futures import ThreadPoolExecutor
+        from rclpy.callback_groups import ReentrantCallbackGroup
+
+        self._node = node
+        self._group = ReentrantCallbackGroup()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{node.get_name()}_services")
+        self._wake = node.create_guard_condition(lambda: None, callback_group=self._group)
+
+    def create_service(self, srv_type, name: str, fn: Callable):
+        from rclpy.task import Future
+
+        async def serve(request, response):
+            done = Future()
+            self._pool.submit(self._run, fn, request, response, done)
+            return await done
+
+        return self._node.create_service(srv_type, name, serve, callback_group=self._group)
+
+    def _run(self, fn: Callable, request, response, done) -> None:
+        from rclpy.exceptions import InvalidHandle
+
+        try:
+            response = fn(request, response)
+        except Exception as exc:  # noqa: BLE001 - answer the caller instead of killing the service
+            self._node.get_logger().error(f"service failed: {type(exc).__name__}: {exc}")
+            response.success, response.message = False, f"{type(exc).__name__}: {exc}"
+        done.set_result(response)
+        try:
+            self._wake.trigger()
+        except InvalidHandle:  # the node is being destroyed: nobody waits for the answer
+            pass
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 class CountingWarner:
