@@ -1,6 +1,7 @@
 """The streaming inference pipeline, free of ROS: frames in, ChunkPredictions out.
 
-frames -> keyframe selection -> chunker (size / overlap) -> backend.predict (sequential chunks)
+frames -> keyframe selection -> backend.prepare (per keyframe, as it arrives)
+       -> chunker (size / overlap) -> backend.predict (sequential chunks)
                              -> loop detector -> backend.predict (loop chunks: frames around
                                                  both loop ends, which also lie in older chunks)
 
@@ -126,7 +127,12 @@ class InferencePipeline:
             return []
         if not self._keyframes.accept(frame):
             return []
-        chunk = self._chunker.push(self._register(frame))
+        keyframe = self._register(frame)
+        try:
+            self.backend.prepare(frame)  # per-frame work now, while the chunk is still filling
+        except Exception as err:  # noqa: BLE001 - predict reports (or survives) the same frame
+            log.warning("backend.prepare failed on frame %d ns: %s: %s", frame.stamp_ns, type(err).__name__, err)
+        chunk = self._chunker.push(keyframe)
         return self._run_sequential(chunk) if chunk else []
 
     def _register(self, frame: Frame) -> _Keyframe:

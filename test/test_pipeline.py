@@ -44,8 +44,12 @@ class RecordingBackend(Backend):
 
     def __init__(self, cut: dict[int, int] | None = None, fail: set[int] | None = None):
         self.calls: list[tuple[int, str, list[int]]] = []
+        self.prepared: list[tuple[int, int]] = []  # (stamp, predict calls made before it)
         self.cut = cut or {}
         self.fail = fail or set()
+
+    def prepare(self, frame):
+        self.prepared.append((frame.stamp_ns, len(self.calls)))
 
     def predict(self, frames, chunk_id, kind="sequential"):
         stamps = [f.stamp_ns for f in frames]
@@ -120,6 +124,9 @@ def test_pipeline_chunks_share_overlap_stamps_and_flush_covers_the_tail():
         keyframe_stamps[0:5], keyframe_stamps[3:8], keyframe_stamps[6:11], keyframe_stamps[9:13]]
     assert [p.chunk_id for p in out] == [0, 1, 2, 3]
     assert pipeline.stats["keyframes"] == 13 and pipeline.stats["chunks"] == 4
+    # every keyframe prepared once, before the chunk that completes with it is predicted
+    assert [stamp for stamp, _ in backend.prepared] == keyframe_stamps
+    assert [calls for _, calls in backend.prepared] == [0] * 5 + [1] * 3 + [2] * 3 + [3] * 2
 
 
 def test_pipeline_restarts_after_a_cut_and_counts_failures():

@@ -192,6 +192,22 @@ def test_overlapping_chunks_extract_the_shared_frames_once(chunk_frames):
     assert backend.predict(changed, 2).info["features_cached"] == 7
 
 
+def test_prepared_frames_give_the_same_prediction_from_cached_features(chunk_frames):
+    frames = list(chunk_frames[:10])
+    backend = RgbdBackend(feature_cache=16, **GLOBAL_SHUTTER)
+    backend.prepare(dataclasses.replace(frames[0], depth=None))  # predict reports it, prepare does not
+    for f in frames:
+        backend.prepare(f)
+    p = backend.predict(frames, 0)
+    assert p.info["features_cached"] == 10
+    fresh = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER).predict(frames, 0)
+    for name in ("points", "conf", "T_chunk_cam", "R_grav_cam"):
+        np.testing.assert_array_equal(getattr(p, name), getattr(fresh, name), err_msg=name)
+    off = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER)
+    off.prepare(frames[0])  # no cache: nothing to prepare
+    assert off.predict(frames, 0).info["features_cached"] == 0
+
+
 def test_a_run_of_untrackable_frames_cuts_the_chunk(chunk_frames):
     frames = list(chunk_frames[:10])
     for i in (5, 6, 7):

@@ -24,3 +24,8 @@ class Backend(abc.ABC):
                 kind: ChunkKind = "sequential") -> ChunkPrediction:
         """Predict pointmaps and poses of ``frames`` in the first frame's gravity frame (or its
         camera frame, marked ``frame="camera"``, when gravity is unknown).  Raises BackendError."""
+
+    def prepare(self, frame: Frame) -> None:
+        """Optional: do per-frame work for a keyframe that a later ``predict`` will hold (called
+        once per keyframe as it arrives, on the thread that calls ``predict``), so that less is
+        left when its chunk completes.  Never raises: a bad frame is ``predict``'s to report."""

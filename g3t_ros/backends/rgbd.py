@@ -45,7 +45,8 @@ time after the last frame's features were ready).
 Threads: the per-frame work (depth cleaning, ORB, pointmaps) runs on ``workers`` threads while
 the caller's thread tracks; OpenCV and numpy release the GIL for it.  The ORB features of the
 last ``feature_cache`` frames are kept, so that the frames which overlapping chunks share (the
-pipeline's 7 of 25) are extracted once.
+pipeline's 7 of 25) are extracted once; ``prepare`` extracts a keyframe's features as it
+arrives, so that a completed chunk is left only its tracking.
 """
 from __future__ import annotations
 
@@ -164,6 +165,19 @@ class RgbdBackend(Backend):
         return depth_to_colour_size(np.asarray(frame.depth, dtype=np.float32), frame.size_hw)
 
     # -- prediction -----------------------------------------------------------------------
+    def prepare(self, frame: Frame) -> None:
+        """Extract and cache the ORB features of ``frame`` (nothing when the cache is off or the
+        frame lacks depth or intrinsics: ``predict`` reports those)."""
+        if self._features.size == 0:
+            return
+        try:
+            K = self._intrinsics(frame, 0)
+            if self._features.get(frame, K) is None:
+                depth, _ = depth_confidence(self._depth(frame, 0), self.min_depth, self.max_depth)
+                self._features.put(frame, K, self._orb(frame.rgb, depth, K))
+        except BackendError:
+            return
+
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
         frames = list(frames)
         if not frames:
