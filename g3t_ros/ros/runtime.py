@@ -53,8 +53,8 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
     """rclpy.init, build the node, spin it until SIGINT or shutdown.
 
     The executor is single-threaded: rclpy's MultiThreadedExecutor (9.x) re-queues callbacks that
-    have not started yet and then spins without waiting, which cost the nodes most of a CPU core
-    at 300 messages/s.  Heavy work runs on the nodes' worker threads, blocking service work
+    have not started yet and then spins without waiting, which cost a node about one core at
+    300 messages/s and as much when idle.  Heavy work runs on the nodes' worker threads, blocking service work
     through ``ServiceOffload``, so that the executor only takes messages.
 
     ``make_node()`` may raise ``g3t_ros.ros.params.ParameterError``, ValueError or BackendError
