@@ -113,3 +113,35 @@ def test_offloaded_service_leaves_the_executor_taking_messages(server, ros_env):
     finally:
         node.destroy_node()
         rclpy.shutdown()
+
+
+def test_background_spinner_takes_messages_and_stops_cleanly(ros_env):
+    """Spin, take, close, destroy, shut down: twenty times in a row, none may hang or leave the
+    spinning thread behind (rclpy's own Executor.shutdown from another thread could)."""
+    import threading
+
+    import rclpy
+    from std_msgs.msg import String
+
+    from g3t_ros.ros.runtime import BackgroundSpinner, reliable_qos
+
+    for round_ in range(20):
+        rclpy.init()
+        node = rclpy.create_node("spinner_test")
+        received = threading.Event()
+        node.create_subscription(String, "/spinner_test", lambda msg: received.set(), reliable_qos(10))
+        publisher = node.create_publisher(String, "/spinner_test", reliable_qos(10))
+        spinner = BackgroundSpinner(node)
+        try:
+            deadline = time.monotonic() + 10
+            while not received.is_set() and time.monotonic() < deadline:
+                publisher.publish(String(data=str(round_)))
+                received.wait(0.05)
+            assert received.is_set(), f"round {round_}: nothing taken"
+        finally:
+            started = time.monotonic()
+            spinner.close()
+            node.destroy_node()
+            rclpy.shutdown()
+        assert time.monotonic() - started < 1.0
+        assert not spinner._thread.is_alive()

@@ -224,17 +224,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(argv=None) -> int:
     """``python -m g3t_ros.ros.player BAG [--rate R]``: play a bag (a minimal ``ros2 bag play``)."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+
+    from g3t_ros.allocator import keep_freed_memory
+    from g3t_ros.ros.runtime import BackgroundSpinner
 
     parser = argparse.ArgumentParser(prog="g3t_ros player", description=__doc__.splitlines()[0])
     add_arguments(parser)
     args, ros_args = parser.parse_known_args(argv)
+    keep_freed_memory()
     rclpy.init(args=ros_args)
     node = rclpy.create_node("g3t_player")
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    spinner = BackgroundSpinner(node)
     try:
         player = BagPlayer(node, args.bag, rate=args.rate, publish_clock=not args.no_clock)
         for topic, reason in player.stats.skipped_topics.items():
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        executor.shutdown()
+        spinner.close()
         node.destroy_node()
         rclpy.try_shutdown()
 

@@ -222,13 +222,13 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
     """Run the whole replay (see the module docstring); returns the metrics dict also written to
     ``out/metrics.json``.  Raises InputError for a bad bag, ReplayError when a node fails."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
     from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
     from g3t_ros.ros.inference_node import TUM_REMAPS
     from g3t_ros.ros.player import BagPlayer
     from g3t_ros.ros.recorder import TopicRecorder
+    from g3t_ros.ros.runtime import BackgroundSpinner
 
     bag, out = pathlib.Path(bag), pathlib.Path(out)
     clash = [name for name in OUTPUTS if (out / name).exists()]
@@ -250,10 +250,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
              NodeProcess("inference_node", inference_params, out / "logs")]
     rclpy.init()
     node = rclpy.create_node("g3t_replay")
-    executor = SingleThreadedExecutor()  # see runtime.spin_node
-    executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+    spinner = BackgroundSpinner(node)
     recorder = None
     try:
         received = {TUM_REMAPS["image"]: "images_received", TUM_REMAPS["depth"]: "depth_received",
@@ -324,7 +321,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
     finally:
         if recorder is not None:
             recorder.close()
-        executor.shutdown()
+        spinner.close()
         node.destroy_node()
         rclpy.try_shutdown()
         codes = {p.name: p.stop() for p in procs}

@@ -62,9 +62,11 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
+    from g3t_ros.allocator import keep_freed_memory
     from g3t_ros.backends.base import BackendError
     from g3t_ros.ros.params import ParameterError
 
+    keep_freed_memory()
     rclpy.init(args=with_default_remaps(argv, remaps or {}))
     node = None
     try:
@@ -85,6 +87,38 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
             node.close()
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+class BackgroundSpinner:
+    """Spins ``node`` on a single-threaded executor in a daemon thread, for processes whose main
+    thread does other work (the player, the replay).  ``close()`` stops the loop and joins the
+    thread *before* shutting the executor down: rclpy 9.1's ``Executor.shutdown`` destroys the
+    executor's guard condition at once, and a thread still waiting on it was seen to spin
+    forever holding the GIL."""
+
+    def __init__(self, node):
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, name=f"{node.get_name()}_spin", daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            while not self._stop.is_set():
+                self.executor.spin_once(timeout_sec=0.2)
+        except ExternalShutdownException:  # rclpy shut down (SIGINT) under us
+            pass
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        self._stop.set()
+        self.executor.wake()
+        self._thread.join(timeout=timeout_s)
+        self.executor.shutdown(timeout_sec=0)
 
 
 class ServiceOffload:
