@@ -126,6 +126,31 @@ def test_missing_intrinsics_are_counted_and_the_node_keeps_running(ros_env, tmp_
     assert "no camera_info received on /camera/rgb/camera_info" in log
 
 
+def test_a_publisher_with_incompatible_qos_is_reported(ros_env, tmp_path):
+    """A best-effort camera cannot serve the reliable input subscription: nothing would arrive,
+    so the node says why (log line and ``qos_incompatible``) instead of waiting silently."""
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
+
+    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", PARAMS)
+    h = rh.FrameFeeder("inference_feeder_best_effort")
+    try:
+        h.wait_connected(proc)
+        assert h.status()["qos_incompatible"] == 0
+        best_effort = h.node.create_publisher(Image, "/camera/rgb/image_color", qos_profile_sensor_data)
+        rh.spin_until(h.node, lambda: h.status().get("qos_incompatible", 0) >= 1, 20,
+                      "the incompatible publisher to be reported", [proc])
+        h.node.destroy_publisher(best_effort)
+        assert proc.poll() is None
+    finally:
+        h.close()
+        rc = rh.stop_node(proc)
+    log = (tmp_path / "inference.log").read_text()
+    assert rc == 0, log
+    assert ("a publisher on /camera/rgb/image_color offers QoS incompatible with input_qos lossless "
+            "(RELIABILITY): it sends this node nothing") in log
+
+
 def test_intrinsics_parameter_replaces_camera_info(ros_env, tmp_path):
     """With ``intrinsics`` set the node does not subscribe to camera_info (a replay's player need
     not feed it) and every chunk carries the parameter's K, whatever camera_info says."""

@@ -74,7 +74,7 @@ class InferenceNode(Node):
         from g3t_ros.pipeline import InferencePipeline, PipelineConfig
         from g3t_ros.ros.pairing import FramePairer
         from g3t_ros.ros.params import INFERENCE_PARAMS, declare
-        from g3t_ros.ros.runtime import ServiceOffload, input_qos, reliable_qos
+        from g3t_ros.ros.runtime import ServiceOffload, input_qos, publisher_events, reliable_qos
 
         super().__init__("inference_node", **kwargs)
         p = self.p = declare(self, INFERENCE_PARAMS)
@@ -97,7 +97,8 @@ class InferenceNode(Node):
                          "chunks_published": 0, "loop_chunks_published": 0, "worker_errors": 0,
                          "depth_unmatched": 0, "images_without_depth": 0, "images_without_imu": 0,
                          "pairing_timeouts": 0, "imu_invalid": 0, "stamps_in_future": 0,
-                         "depth_stamps_not_increasing": 0, "imu_stamps_not_increasing": 0, "state_write_errors": 0}
+                         "depth_stamps_not_increasing": 0, "imu_stamps_not_increasing": 0, "state_write_errors": 0,
+                         "qos_incompatible": 0}
         self._lock = threading.Lock()  # counters, pairer, queue
         self._queue: deque = deque()
         self._wakeup = threading.Condition(self._lock)
@@ -118,22 +119,25 @@ class InferenceNode(Node):
         # colour images waiting for them.
         if p["use_imu"]:
             imu_qos = input_qos(p["input_qos"], max(p["input_qos_depth"], 50))
-            self.create_subscription(Imu, "imu", self._on_imu, imu_qos)
+            self.create_subscription(Imu, "imu", self._on_imu, imu_qos, event_callbacks=self._input_events("imu"))
         if self._K_param is None:  # with intrinsics set, camera_info would be ignored anyway
-            self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos)
+            self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos,
+                                     event_callbacks=self._input_events("camera_info"))
         if p["use_depth"]:
-            self.create_subscription(Image, "depth", self._on_depth, qos)
+            self.create_subscription(Image, "depth", self._on_depth, qos, event_callbacks=self._input_events("depth"))
         image_type = Image if p["image_transport"] == "raw" else CompressedImage
-        self.create_subscription(image_type, "image", self._on_image, qos)
+        self.create_subscription(image_type, "image", self._on_image, qos, event_callbacks=self._input_events("image"))
         # Chunks are kept for subscribers that join late (a mapper or recorder started after this
         # node, or restarted): RELIABLE + TRANSIENT_LOCAL, the newest chunk_history chunks.
         chunk_qos = reliable_qos(p["chunk_history"], latched=True)
-        self._pub_points = self.create_publisher(PointCloud2, "/g3t/chunk/points", chunk_qos)
-        self._pub_poses = self.create_publisher(Path, "/g3t/chunk/poses", chunk_qos)
-        self._pub_info = self.create_publisher(String, "/g3t/chunk/info", chunk_qos)
-        self._pub_gravity = self.create_publisher(PoseStamped, "/g3t/camera_to_gravity", reliable_qos(100))
-        self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10))
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        events = publisher_events()
+        self._pub_points = self.create_publisher(PointCloud2, "/g3t/chunk/points", chunk_qos, event_callbacks=events)
+        self._pub_poses = self.create_publisher(Path, "/g3t/chunk/poses", chunk_qos, event_callbacks=events)
+        self._pub_info = self.create_publisher(String, "/g3t/chunk/info", chunk_qos, event_callbacks=events)
+        self._pub_gravity = self.create_publisher(PoseStamped, "/g3t/camera_to_gravity", reliable_qos(100),
+                                                  event_callbacks=events)
+        self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10), event_callbacks=events)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10), event_callbacks=events)
         self._offload = ServiceOffload(self)
         self._offload.create_service(Trigger, "~/flush", self._on_flush)
         self.create_timer(0.05, self._on_pairing_timer, clock=steady_clock())
@@ -148,6 +152,19 @@ class InferenceNode(Node):
             f"backend {p['backend']}, chunks of {p['chunk_size']} keyframes (overlap {p['overlap']}), keyframe every "
             f"{p['keyframe_every']} images, loops {'on' if p['loops'] else 'off'}, input QoS {p['input_qos']}, "
             f"transport stride {p['transport_stride']}")
+
+    def _input_events(self, name: str):
+        """The input subscription's QoS event: a publisher whose QoS cannot match (e.g. a best-effort
+        camera while ``input_qos`` is reliable) sends nothing; logged and counted."""
+        from g3t_ros.ros.runtime import subscription_events
+
+        def incompatible(policy: str) -> None:
+            with self._lock:
+                self._skip("qos_incompatible", f"a publisher on {self.resolve_topic_name(name)} offers QoS "
+                                               f"incompatible with input_qos {self.p['input_qos']} ({policy}): "
+                                               "it sends this node nothing")
+
+        return subscription_events(incompatible)
 
     def _resume(self, state_dir: str):
         """The resume point file in ``state_dir`` (None when off); continue from it when present."""

@@ -57,7 +57,7 @@ class MapperNode(Node):
 
         from g3t_ros.mapping.mapper import Mapper
         from g3t_ros.ros.params import MAPPER_PARAMS, declare
-        from g3t_ros.ros.runtime import ServiceOffload, reliable_qos
+        from g3t_ros.ros.runtime import ServiceOffload, publisher_events, reliable_qos, subscription_events
 
         super().__init__("mapper_node", **kwargs)
         p = self.p = declare(self, MAPPER_PARAMS)
@@ -73,7 +73,7 @@ class MapperNode(Node):
             self.mapper = Mapper(mapper_config(p))
         self.counters = {"chunks_received": 0, "chunks_mapped": 0, "chunks_rejected": 0, "chunks_invalid": 0,
                          "chunks_dropped": 0, "parts_discarded": 0, "parts_timed_out": 0, "maps_published": 0,
-                         "worker_errors": 0, "chunks_redelivered": 0, "state_write_errors": 0}
+                         "worker_errors": 0, "chunks_redelivered": 0, "state_write_errors": 0, "qos_incompatible": 0}
         self._lock = threading.Lock()  # counters, parts, queue
         self._mapper_lock = threading.Lock()  # the mapper (worker thread and services)
         self._wakeup = threading.Condition(self._lock)
@@ -89,14 +89,17 @@ class MapperNode(Node):
 
         # Also receive the chunks published before this node (re)started: as many as can be queued.
         qos = reliable_qos(p["queue_size"], latched=True)
-        self.create_subscription(PointCloud2, "/g3t/chunk/points", lambda m: self._on_part("points", m), qos)
-        self.create_subscription(Path, "/g3t/chunk/poses", lambda m: self._on_part("poses", m), qos)
-        self.create_subscription(String, "/g3t/chunk/info", lambda m: self._on_part("info", m), qos)
-        self._pub_map = self.create_publisher(PointCloud2, "/g3t/map", reliable_qos(1, latched=True))
-        self._pub_path = self.create_publisher(Path, "/g3t/path", reliable_qos(1, latched=True))
-        self._pub_pose = self.create_publisher(PoseStamped, "/g3t/pose", reliable_qos(10))
-        self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10))
-        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10))
+        for part, msg_type in (("points", PointCloud2), ("poses", Path), ("info", String)):
+            topic = f"/g3t/chunk/{part}"
+            self.create_subscription(msg_type, topic, lambda m, part=part: self._on_part(part, m), qos,
+                                     event_callbacks=subscription_events(
+                                         lambda policy, topic=topic: self._incompatible(topic, policy)))
+        events = publisher_events()
+        self._pub_map = self.create_publisher(PointCloud2, "/g3t/map", reliable_qos(1, latched=True), event_callbacks=events)
+        self._pub_path = self.create_publisher(Path, "/g3t/path", reliable_qos(1, latched=True), event_callbacks=events)
+        self._pub_pose = self.create_publisher(PoseStamped, "/g3t/pose", reliable_qos(10), event_callbacks=events)
+        self._pub_status = self.create_publisher(String, STATUS_TOPIC, reliable_qos(10), event_callbacks=events)
+        self._pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", reliable_qos(10), event_callbacks=events)
         self._offload = ServiceOffload(self)  # reset and save_map wait for the worker
         self._offload.create_service(Trigger, "~/reset", self._on_reset)
         self._offload.create_service(Trigger, "~/save_map", self._on_save)
@@ -114,6 +117,11 @@ class MapperNode(Node):
                 self._publish_path()
             else:
                 self.get_logger().info(f"keeping the state in {where}")
+
+    def _incompatible(self, topic: str, policy: str) -> None:
+        with self._lock:
+            self._skip("qos_incompatible", f"a publisher on {topic} offers QoS incompatible with this node's "
+                                           f"(reliable, transient local; {policy}): it sends this node nothing")
 
     # ------------------------------------------------------------------ pairing the parts
     def _on_part(self, part: str, msg) -> None:

@@ -69,7 +69,7 @@ class BagPlayer:
         from std_msgs.msg import String
 
         from g3t_ros.io.bags import _describe, _read_errors
-        from g3t_ros.ros.runtime import input_qos, reliable_qos
+        from g3t_ros.ros.runtime import input_qos, publisher_events, reliable_qos, subscription_events
 
         self.node, self.path, self.rate = node, pathlib.Path(bag), float(rate)
         if self.rate < 0:
@@ -91,6 +91,7 @@ class BagPlayer:
         self.stats = PlayStats()
         self.current_ns = int(self._reader.start_time)  # bag time of the latest published message
         self._publishers = {}
+        events = publisher_events()  # none: the subscribers report a QoS mismatch
         for conn in self._reader.connections:
             if conn.topic in self._publishers or conn.topic in self.stats.skipped_topics:
                 continue
@@ -98,8 +99,9 @@ class BagPlayer:
             if cls is None or conn.msgtype not in self._ros2_store.fielddefs:
                 self.stats.skipped_topics[conn.topic] = f"type {conn.msgtype} has no ROS 2 Python message installed"
                 continue
-            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic, lossless)
-        self._clock_pub = node.create_publisher(Clock, "/clock", reliable_qos(10)) if publish_clock else None
+            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic, lossless, event_callbacks=events)
+        self._clock_pub = (node.create_publisher(Clock, "/clock", reliable_qos(10), event_callbacks=events)
+                           if publish_clock else None)
         self._status: dict = {}
         self._status_time = 0.0
         # paced topics -> the /g3t/status counter of messages the inference node received on them
@@ -108,7 +110,8 @@ class BagPlayer:
         self._sent_at_image: deque[dict] = deque(maxlen=max(1, max_lag))
         self._status_changed = threading.Condition()
         if self.rate == 0:
-            node.create_subscription(String, status_topic, self._on_status, reliable_qos(10))
+            node.create_subscription(String, status_topic, self._on_status, reliable_qos(10),
+                                     event_callbacks=subscription_events())
 
     @property
     def duration_s(self) -> float:

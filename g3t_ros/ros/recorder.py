@@ -56,7 +56,7 @@ class TopicRecorder:
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
         from g3t_ros.ros.player import message_class
-        from g3t_ros.ros.runtime import reliable_qos
+        from g3t_ros.ros.runtime import reliable_qos, subscription_events
 
         cls = message_class(msgtype)
         if cls is None or msgtype not in self._store.fielddefs:
@@ -68,7 +68,8 @@ class TopicRecorder:
             self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
             self.counts[topic] = 0
         qos = reliable_qos(10, latched=True) if topic in LATCHED else reliable_qos(100)
-        self.node.create_subscription(cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True)
+        self.node.create_subscription(cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True,
+                                      event_callbacks=subscription_events())
 
     def _write(self, topic: str, data: bytes) -> None:
         with self._lock:

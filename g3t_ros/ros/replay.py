@@ -178,13 +178,14 @@ class _Watch:
 
         from g3t_ros.ros.inference_node import STATUS_TOPIC as INFERENCE_STATUS
         from g3t_ros.ros.mapper_node import STATUS_TOPIC as MAPPER_STATUS
-        from g3t_ros.ros.runtime import reliable_qos
+        from g3t_ros.ros.runtime import reliable_qos, subscription_events
 
         self.inference: dict = {}
         self.mapper: dict = {}
         self.changed = threading.Condition()
-        node.create_subscription(String, INFERENCE_STATUS, lambda m: self._set("inference", m), reliable_qos(10))
-        node.create_subscription(String, MAPPER_STATUS, lambda m: self._set("mapper", m), reliable_qos(10))
+        for key, topic in (("inference", INFERENCE_STATUS), ("mapper", MAPPER_STATUS)):
+            node.create_subscription(String, topic, lambda m, key=key: self._set(key, m), reliable_qos(10),
+                                     event_callbacks=subscription_events())
 
     def _set(self, name: str, msg) -> None:
         status = json.loads(msg.data)

@@ -49,6 +49,34 @@ def input_qos(kind: str, depth: int):
     return reliable_qos(depth)
 
 
+def publisher_events():
+    """``event_callbacks`` for the publishers: no QoS event handlers.
+
+    rclpy gives every publisher and subscription two handlers by default (warnings on an
+    incompatible QoS or type), and the executor walks every handler in Python on every wake-up:
+    with the inference node's 11 topics that was 0.47 against 0.26 ms CPU per message taken
+    (``bench``-style loop of 2,000 messages).  A subscriber's own side reports an incompatible
+    publisher, so the publishers go without; the input subscriptions keep one handler
+    (``subscription_events``)."""
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    return PublisherEventCallbacks(use_default_callbacks=False)
+
+
+def subscription_events(on_incompatible_qos: Callable[[str], None] | None = None):
+    """``event_callbacks`` for a subscription: only ``on_incompatible_qos(policy_name)``, called
+    (on the executor thread) when a publisher on the topic offers QoS this subscription cannot
+    match, so it will deliver nothing here; None: no handlers (see ``publisher_events``)."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+    from rclpy.qos import qos_policy_name_from_kind
+
+    if on_incompatible_qos is None:
+        return SubscriptionEventCallbacks(use_default_callbacks=False)
+    return SubscriptionEventCallbacks(
+        incompatible_qos=lambda event: on_incompatible_qos(qos_policy_name_from_kind(event.last_policy_kind)),
+        use_default_callbacks=False)
+
+
 def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str] | None = None) -> int:
     """rclpy.init, build the node, spin it until SIGINT or shutdown.
 
