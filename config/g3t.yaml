@@ -43,6 +43,10 @@ inference_node:
     imu_window_s: 0.05
     # Wall-clock seconds an image waits for its depth / IMU before it is used without them (counted).
     pairing_timeout_s: 0.5
+    # `~/flush` first waits until no input arrived for this many seconds (at most pairing_timeout_s), so
+    # that messages still in flight complete the pending images; 0 = flush at once (a caller that knows
+    # every message arrived, as `g3t replay` does).
+    flush_quiet_s: 0.3
     # Colour camera [fx, fy, cx, cy] in pixels; all zeros = take K from `camera_info`.
     intrinsics: [0.0, 0.0, 0.0, 0.0]
     # Skip (and count) images while no intrinsics are known.

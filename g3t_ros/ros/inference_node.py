@@ -334,13 +334,13 @@ class InferenceNode(Node):
 
     def _on_flush(self, request, response):
         """(ServiceOffload thread.)  Messages still queued for the input callbacks may complete
-        the pending images: wait until the inputs have been quiet for 0.3 s (at most
+        the pending images: wait until the inputs have been quiet for ``flush_quiet_s`` (at most
         pairing_timeout_s), then predict the last partial chunk and answer once it is published."""
         deadline = time.monotonic() + self.p["pairing_timeout_s"]
         while time.monotonic() < deadline and self._running:
             with self._lock:
                 self._release()
-                if not self._pairer.pending or time.monotonic() - self._last_input > 0.3:
+                if not self._pairer.pending or time.monotonic() - self._last_input >= self.p["flush_quiet_s"]:
                     break
             time.sleep(0.02)
         with self._lock:

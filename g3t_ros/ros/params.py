@@ -91,6 +91,9 @@ INFERENCE_PARAMS: tuple[Param, ...] = (
           _positive),
     Param("pairing_timeout_s", 0.5, "Wall-clock seconds an image waits for its depth / IMU before it is used "
           "without them (counted).", _positive),
+    Param("flush_quiet_s", 0.3, "`~/flush` first waits until no input arrived for this many seconds (at most "
+          "pairing_timeout_s), so that messages still in flight complete the pending images; 0 = flush at once "
+          "(a caller that knows every message arrived, as `g3t replay` does).", _non_negative),
     Param("intrinsics", [0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels; all zeros = take K "
           "from `camera_info`.", _intrinsics),
     Param("require_intrinsics", True, "Skip (and count) images while no intrinsics are known.", None),

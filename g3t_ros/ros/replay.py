@@ -243,7 +243,9 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
     inference_params = {"use_sim_time": True, "backend": backend, "backend_params": backend_params,
                         "loops": loops, "keyframe_every": keyframe_every, "transport_stride": transport_stride,
                         "input_qos": "lossless", "intrinsics": list(intrinsics),
-                        "pairing_timeout_s": 10.0}  # the player delivers every stream: wait for it
+                        # the player delivers every stream: wait for it; flush is called once
+                        # the node has received every played message
+                        "pairing_timeout_s": 10.0, "flush_quiet_s": 0.0}
     inference_params.update(extra_inference_params or {})
     mapper_params = {"use_sim_time": True, "mode": mode, "save_dir": str(out.resolve())}
     use_replay_dds_profile()
