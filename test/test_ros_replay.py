@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import pathlib
 
 import numpy as np
@@ -61,6 +62,9 @@ def test_replay_of_a_synthetic_bag_matches_the_contract(synth_sequence, ros_env,
     assert inf["chunks_published"] == 4 and mapper["chunks_mapped"] == 4, (inf, mapper)
     assert any("x real time" in line for line in lines) or metrics["replay"]["play_seconds"] < 1.5
     assert metrics["eval"]["APE_t"] < 0.05, metrics["eval"]  # metric rgbd odometry on exact synthetic data
+    cpu = metrics["replay"]["cpu_seconds"]  # over the timed window, per process
+    assert set(cpu) == {"inference_node", "mapper_node", "replay"} and min(cpu.values()) > 0, cpu
+    assert sum(cpu.values()) <= 1.05 * metrics["replay"]["end_to_end_seconds"] * os.cpu_count(), metrics["replay"]
 
     tum = TumFolder.open(synth_sequence)
     kf_stamps = tum.rgb_stamps_ns[::KEYFRAME_EVERY]

@@ -6,7 +6,10 @@
   for ``g3t replay`` at ``--rate 0`` (as fast as the pipeline keeps up) with the rgbd backend on a
   30 Hz TUM-layout bag, keyframe every 5th frame (default: a synthetic bag of N frames);
   play_realtime_factor: the same for the player alone (bag seconds / seconds until its last
-  message), phase_seconds: play, flush, mapper_catch_up, save_map (they add up to end_to_end).
+  message), phase_seconds: play, flush, mapper_catch_up, save_map (they add up to end_to_end);
+  cpu_seconds: CPU seconds of each process (inference_node, mapper_node, replay: player and
+  recorder) over the same window, cpu_seconds_total their sum, cpu_seconds_available the
+  window times the CPU count (a replay that needs more than that cannot go faster).
 * chunk_transport_median_ms: publish-to-receive latency of one 25-frame /g3t/chunk/points
   message (640x480 pointmaps at the default transport stride) between two processes; header
   stamp = wall-clock publish time (benchmark messages only).  chunk_message_bytes: its CDR size.
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import pathlib
 import subprocess
 import sys
@@ -129,6 +133,8 @@ def measure(args: argparse.Namespace) -> dict:
     figures.update(realtime_factor=r["realtime_factor"], bag_seconds=r["bag_seconds"],
                    end_to_end_seconds=r["end_to_end_seconds"], startup_seconds=r["startup_seconds"],
                    play_realtime_factor=r["bag_seconds"] / r["play_seconds"], phase_seconds=r["phase_seconds"],
+                   cpu_seconds=r["cpu_seconds"], cpu_seconds_total=round(sum(r["cpu_seconds"].values()), 2),
+                   cpu_seconds_available=round(r["end_to_end_seconds"] * (os.cpu_count() or 1), 2),
                    keyframes=inf["frames_processed"], chunks=inf["chunks_published"],
                    frames_dropped=inf["frames_dropped"], inference_worker_seconds=inf["worker_seconds"],
                    APE_t=metrics.get("eval", {}).get("APE_t"))

@@ -125,6 +125,10 @@ class NodeProcess:
         self._log = open(self.log_path, "w")
         self.proc = subprocess.Popen(node_command(node, params), env=env, stdout=self._log, stderr=subprocess.STDOUT)
 
+    def cpu_seconds(self) -> float | None:
+        """User + system CPU seconds of the node process so far (Linux /proc); None elsewhere."""
+        return process_cpu_seconds(self.proc.pid)
+
     def check(self) -> None:
         if self.proc.poll() is not None:
             tail = self.log_path.read_text().strip().splitlines()[-5:]
@@ -140,6 +144,20 @@ class NodeProcess:
                 self.proc.wait()
         self._log.close()
         return self.proc.returncode
+
+
+def process_cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (from /proc); None when unreadable."""
+    try:
+        fields = pathlib.Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def cpu_snapshot(procs: list[NodeProcess]) -> dict[str, float | None]:
+    """CPU seconds so far of the node processes and of this one ("replay")."""
+    return {**{p.name: p.cpu_seconds() for p in procs}, "replay": process_cpu_seconds(os.getpid())}
 
 
 # ---------------------------------------------------------------------- the replay
@@ -285,6 +303,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                 raise TimeoutError(f"replay exceeded {timeout_s:.0f} s")
 
         play_started = time.monotonic()
+        cpu_at_start = cpu_snapshot(procs)
         play = player.play(progress=progress)
         # Barrier: every played input message has reached the node before the stream is flushed.
         sent = {key: play.per_topic.get(topic, 0) for topic, key in received.items()}
@@ -304,6 +323,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
         maps_before = recorder.counts.get("/g3t/map", 0)
         saved = _call(node, "/mapper_node/save_map", procs, 600, watch)
         end_to_end_s = time.monotonic() - play_started
+        cpu_at_end = cpu_snapshot(procs)
         phases["save_map"] = end_to_end_s - sum(phases.values())
         _wait_until(lambda: watch.mapper.get("chunks_received", 0) >= total and not watch.mapper.get("busy"),
                     procs, 30, "the mapper's final status")
@@ -335,6 +355,9 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                           "end_to_end_seconds": end_to_end_s, "realtime_factor": play.bag_seconds / end_to_end_s,
                           "startup_seconds": play_started - started,
                           "phase_seconds": {k: round(v, 3) for k, v in phases.items()},
+                          # CPU seconds each process used from the first played message to the saved map
+                          "cpu_seconds": {k: round(cpu_at_end[k] - v, 2) for k, v in cpu_at_start.items()
+                                          if v is not None and cpu_at_end[k] is not None},
                           "images": play.images, "messages": play.messages, "backend": backend, "mode": mode,
                           "rate": rate, "recorded": recorded},
                "inference": inference_status, "mapper": mapper_status}
