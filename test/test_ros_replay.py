@@ -142,3 +142,28 @@ def test_replay_dds_profile_sets_a_50_ms_heartbeat_unless_the_user_has_profiles(
     monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/users/own.xml")
     assert use_replay_dds_profile() is None
     assert os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] == "/users/own.xml"
+
+
+def test_input_floor_benchmark_delivers_every_input_message(synth_sequence, ros_env):
+    """``g3t bench replay --input-floor``: the bag into a process that only takes the inputs;
+    every image, depth image and IMU sample must arrive (the benchmark refuses otherwise)."""
+    from g3t_ros.bench.replay import measure_input_floor
+    from g3t_ros.io.tum_folder import TumFolder
+
+    floor = measure_input_floor(synth_sequence / "g3t_synth_fr1.bag")["input_floor"]
+    imu_lines = [line for line in (synth_sequence / "accelerometer.txt").read_text().splitlines()
+                 if line and not line.startswith("#")]
+    assert floor["taken"]["image"] == floor["taken"]["depth"] == len(TumFolder.open(synth_sequence).rgb_stamps_ns)
+    assert floor["taken"]["imu"] == len(imu_lines) and floor["taken"]["clock"] > 0
+    assert floor["player_cpu_seconds"] > 0 and floor["sink_cpu_seconds"] > 0
+
+
+def test_stream_benchmark_runs_the_pipeline_over_every_keyframe(synth_sequence):
+    import argparse
+
+    from g3t_ros.bench.backend import measure
+
+    figures = measure(argparse.Namespace(stream=str(synth_sequence), keyframe_every=KEYFRAME_EVERY, features=800,
+                                         workers=2, sequence=None, frames=25, repeats=1))
+    assert figures["keyframes"] == FRAMES // KEYFRAME_EVERY
+    assert figures["chunks"] >= 2 and figures["pipeline_cpu_s"] > 0 and figures["cpu_ms_per_keyframe"] > 0

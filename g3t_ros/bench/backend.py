@@ -6,6 +6,10 @@ chunk is predicted ``--repeats`` times after one warm-up, with the backend's fea
 (every prediction extracts all its frames, as a chunk of new frames would); the figures are
 wall-clock seconds, plus the process CPU time (which other load on a shared machine does not
 inflate as much) and the load average at the end.
+
+``--stream SEQUENCE``: the whole inference pipeline (keyframe archive, loop detection, chunks of
+25 with 7 overlap, loop chunks, the backend's feature cache) over every 5th frame of a
+sequence, plus building the chunk messages: the CPU that inference_node's worker needs for it.
 """
 from __future__ import annotations
 
@@ -23,6 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed predictions (default 5)")
     parser.add_argument("--features", type=int, default=800, help="ORB features per frame (default 800, the backend default)")
     parser.add_argument("--workers", type=int, default=2, help="threads for the per-frame work (default 2, the backend default)")
+    parser.add_argument("--stream", metavar="SEQUENCE",
+                        help="instead: feed every --keyframe-every-th frame of this TUM folder or bag through the "
+                             "inference pipeline (chunks, loops, keyframe archive), as inference_node's worker does, "
+                             "and report its CPU time (no ROS)")
+    parser.add_argument("--keyframe-every", type=int, default=5, help="with --stream: keyframe every k-th frame (default 5)")
 
 
 def _frames(args: argparse.Namespace) -> tuple[list, str]:
@@ -35,8 +44,39 @@ def _frames(args: argparse.Namespace) -> tuple[list, str]:
     return list(render_sequence(SynthConfig(frames=args.frames, fps=10.0))), "synthetic 640x480 @ 10 Hz"
 
 
+def measure_stream(args: argparse.Namespace) -> dict:
+    """The pipeline's CPU time over a whole sequence: what the inference node's worker needs."""
+    from g3t_ros.backends.rgbd import RgbdBackend
+    from g3t_ros.io.sources import open_sequence
+    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
+    from g3t_ros.ros import convert
+
+    frames = [f for i, f in enumerate(open_sequence(args.stream)) if i % args.keyframe_every == 0]
+    backend = RgbdBackend(intrinsics="freiburg1", n_features=args.features, workers=args.workers)
+    pipeline = InferencePipeline(backend, PipelineConfig(keyframe_every=1))
+    t0, c0 = time.perf_counter(), time.process_time()
+    predictions = [p for f in frames for p in pipeline.push(f)] + pipeline.flush()
+    t1, c1 = time.perf_counter(), time.process_time()
+    for p in predictions:  # the chunk messages the node would publish, at the default stride
+        convert.chunk_cloud_msg(p, 4), convert.chunk_poses_msg(p), convert.chunk_info_msg(p, 4)
+    c2 = time.process_time()
+    return {
+        "source": str(args.stream), "keyframes": len(frames), "keyframe_every": args.keyframe_every,
+        "chunks": sum(p.kind == "sequential" for p in predictions), "loop_chunks": sum(p.kind == "loop" for p in predictions),
+        "pipeline_wall_s": round(t1 - t0, 3), "pipeline_cpu_s": round(c1 - c0, 3),
+        "chunk_messages_cpu_s": round(c2 - c1, 3),
+        "cpu_ms_per_keyframe": round(1000 * (c2 - c0) / len(frames), 1),
+        "stage_wall_s": {k: round(sum(p.info["timing_s"][k] for p in predictions), 3)
+                         for k in predictions[0].info["timing_s"]} if predictions else {},
+        "load_average": [round(x, 2) for x in os.getloadavg()],
+    }
+
+
 def measure(args: argparse.Namespace) -> dict:
     import numpy as np
+
+    if args.stream:
+        return measure_stream(args)
 
     from g3t_ros.backends.rgbd import RgbdBackend
 

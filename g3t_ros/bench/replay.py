@@ -10,6 +10,8 @@
   cpu_seconds: CPU seconds of each process (inference_node, mapper_node, replay: player and
   recorder) over the same window, cpu_seconds_total their sum, cpu_seconds_available the
   window times the CPU count (a replay that needs more than that cannot go faster).
+* ``--input-floor``: input_floor, the same bag played (as fast as DDS takes it) into a process
+  that only takes image, depth, IMU and /clock: player and taker CPU seconds.
 * chunk_transport_median_ms: publish-to-receive latency of one 25-frame /g3t/chunk/points
   message (640x480 pointmaps at the default transport stride) between two processes; header
   stamp = wall-clock publish time (benchmark messages only).  chunk_message_bytes: its CDR size.
@@ -54,12 +56,93 @@ rclpy.shutdown()
 """
 
 
+_SINK = """
+import json, resource, sys, time
+from g3t_ros.allocator import keep_freed_memory
+keep_freed_memory()
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Image, Imu
+from g3t_ros.io.bag_layout import TUM_TOPICS
+from g3t_ros.ros.runtime import input_qos, reliable_qos, subscription_events
+rclpy.init()
+node = rclpy.create_node("g3t_bench_input_sink")
+taken = {"image": 0, "depth": 0, "imu": 0, "clock": 0}
+def take(key):
+    def count(msg):
+        taken[key] += 1
+    return count
+lossless = input_qos("lossless", 1)
+for key, msg_type, topic, qos in (("imu", Imu, "/imu", lossless), ("depth", Image, TUM_TOPICS.depth, lossless),
+                                  ("image", Image, TUM_TOPICS.rgb, lossless), ("clock", Clock, "/clock", reliable_qos(10))):
+    node.create_subscription(msg_type, topic, take(key), qos, event_callbacks=subscription_events())
+executor = SingleThreadedExecutor()
+executor.add_node(node)
+cpu = lambda: sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
+expected = json.loads(sys.argv[1])  # messages per input that the player will send
+print("ready", flush=True)
+first_cpu, last, total = None, (time.monotonic(), 0.0), 0
+while any(taken[k] < n for k, n in expected.items()) and time.monotonic() - last[0] < 30:
+    executor.spin_once(timeout_sec=0.1)
+    if sum(taken.values()) != total:
+        total, last = sum(taken.values()), (time.monotonic(), cpu())
+        first_cpu = last[1] if first_cpu is None else first_cpu
+print(json.dumps({"sink_cpu_seconds": round(last[1] - (first_cpu or 0.0), 3), "taken": taken}), flush=True)
+"""
+
+
+def measure_input_floor(bag: pathlib.Path) -> dict:
+    """The bag played as fast as DDS delivers it into a process that only takes the inference
+    node's input topics (image, depth, IMU, /clock): the CPU that moving the bag costs with rclpy."""
+    import json
+    import resource
+
+    import rclpy
+
+    from g3t_ros.io.bag_layout import TUM_TOPICS
+    from g3t_ros.ros.player import BagPlayer
+    from g3t_ros.ros.runtime import BackgroundSpinner
+
+    rclpy.init()
+    node = rclpy.create_node("g3t_bench_input_player")
+    spinner = BackgroundSpinner(node)
+    sink = None
+    try:
+        player = BagPlayer(node, bag, rate=1e9)  # no pacing: the reliable writers wait for the sink
+        inputs = {"image": TUM_TOPICS.rgb, "depth": TUM_TOPICS.depth, "imu": TUM_TOPICS.imu}
+        expected = {k: player.message_count(t) for k, t in inputs.items()}
+        sink = subprocess.Popen([sys.executable, "-c", _SINK, json.dumps(expected)], stdout=subprocess.PIPE, text=True)
+        if sink.stdout.readline().strip() != "ready":
+            raise SystemExit("g3t bench replay: the input sink did not start")
+        player.wait_for_subscribers(list(inputs.values()))
+        cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
+        stats = player.play()
+        player_cpu = sum(resource.getrusage(resource.RUSAGE_SELF)[:2]) - cpu0
+        result = json.loads(sink.stdout.readline())  # the writers stay up until the sink has all
+    finally:
+        if sink is not None:
+            sink.wait(timeout=60)
+        spinner.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    sent = {k: stats.per_topic.get(t, 0) for k, t in inputs.items()}
+    if sent != expected or any(result["taken"][k] != n for k, n in sent.items()):
+        raise SystemExit(f"g3t bench replay: the sink took {result['taken']} of {sent}")
+    return {"input_floor": {"bag_seconds": round(stats.bag_seconds, 3), "play_seconds": round(stats.wall_seconds, 3),
+                            "player_cpu_seconds": round(player_cpu, 3), "sink_cpu_seconds": result["sink_cpu_seconds"],
+                            "messages": stats.messages, "taken": result["taken"]}}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bag", type=pathlib.Path, help="TUM-layout bag to replay (default: synthesise one)")
     parser.add_argument("--frames", type=int, default=150, help="frames of the synthetic bag (default 150 = 5 s)")
     parser.add_argument("--transport-stride", type=int, default=4, help="chunk transport stride (default 4)")
     parser.add_argument("--messages", type=int, default=20, help="chunk messages for the transport figure")
     parser.add_argument("--transport-only", action="store_true", help="skip the end-to-end replay")
+    parser.add_argument("--input-floor", action="store_true",
+                        help="also play the bag into a process that only takes the input topics (input_floor: the "
+                             "CPU that moving the bag over DDS costs the player and the taker)")
 
 
 def bench_chunk(n: int = 25, h: int = 480, w: int = 640):
@@ -127,6 +210,8 @@ def measure(args: argparse.Namespace) -> dict:
             if code != 0:
                 raise SystemExit("g3t bench replay: g3t synth failed")
             bag = pathlib.Path(tmp) / "seq" / "g3t_synth_fr1.bag"
+        if args.input_floor:
+            figures.update(measure_input_floor(bag))
         metrics = replay(bag, pathlib.Path(tmp) / "run", keyframe_every=5, transport_stride=args.transport_stride,
                          log=lambda line: print(line, file=sys.stderr))
     r, inf = metrics["replay"], metrics["inference"]

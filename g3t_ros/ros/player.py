@@ -117,6 +117,12 @@ class BagPlayer:
     def duration_s(self) -> float:
         return (self._reader.end_time - self._reader.start_time) * 1e-9
 
+    def message_count(self, topic: str) -> int:
+        """Messages the bag holds on ``topic`` (0 when it is not played)."""
+        if topic not in self._publishers:
+            return 0
+        return sum(c.msgcount for c in self._reader.connections if c.topic == topic)
+
     @property
     def topics(self) -> list[str]:
         return sorted(self._publishers)
