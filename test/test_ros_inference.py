@@ -6,6 +6,7 @@ pose stamps from the image stamps; bad input must be counted, never crash the no
 """
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -25,12 +26,24 @@ PARAMS = {"backend": "ros_helpers:ExactBackend", "chunk_size": 4, "overlap": 1, 
           "depth_tolerance_s": 0.01, "imu_window_s": 0.05}
 
 
+@contextlib.contextmanager
+def fed_inference_node(ros_env, tmp_path, feeder_name: str, params: dict):
+    """inference_node in its own process (log in tmp_path/inference.log) and a FrameFeeder;
+    both are stopped on exit, and the node must then have exited with 0."""
+    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", params)
+    h = rh.FrameFeeder(feeder_name)
+    try:
+        yield proc, h
+    finally:
+        h.close()
+        rc = rh.stop_node(proc)
+    assert rc == 0, (tmp_path / "inference.log").read_text()
+
+
 def test_chunks_match_the_contract_and_bad_input_is_counted(ros_env, tmp_path):
     from g3t_ros.ros import convert
 
-    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", PARAMS)
-    h = rh.FrameFeeder("inference_feeder")
-    try:
+    with fed_inference_node(ros_env, tmp_path, "inference_feeder", PARAMS) as (proc, h):
         h.wait_connected(proc)
         h.publish_info()
         stamps = [T0 + k * DT for k in range(24)]
@@ -54,11 +67,7 @@ def test_chunks_match_the_contract_and_bad_input_is_counted(ros_env, tmp_path):
         rh.spin_until(h.node, lambda: len(h.got["points"]) == 4 and len(h.got["poses"]) == 4 and len(h.got["info"]) == 4,
                       30, "4 chunks (points, poses, info)", [proc])
         rh.spin_until(h.node, lambda: len(h.got["gravity"]) == 11, 10, "11 camera_to_gravity poses", [proc])
-    finally:
-        h.close()
-        rc = rh.stop_node(proc)
     log = (tmp_path / "inference.log").read_text()
-    assert rc == 0, log
 
     # Keyframes: every 2nd accepted image (k = 6, 9 rejected) -> k = 0 2 4 7 10 12 14 16 18 20 22;
     # chunks of 4 overlapping by 1, the last one partial after ~/flush.
@@ -100,9 +109,7 @@ def test_chunks_match_the_contract_and_bad_input_is_counted(ros_env, tmp_path):
 
 def test_missing_intrinsics_are_counted_and_the_node_keeps_running(ros_env, tmp_path):
     params = dict(PARAMS, use_imu=False)
-    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", params)
-    h = rh.FrameFeeder("inference_feeder_noinfo")
-    try:
+    with fed_inference_node(ros_env, tmp_path, "inference_feeder_noinfo", params) as (proc, h):
         h.wait_connected(proc, inputs=("image", "depth", "info"))
         for k in range(6):
             h.publish_depth(k, T0 + k * DT)
@@ -118,11 +125,7 @@ def test_missing_intrinsics_are_counted_and_the_node_keeps_running(ros_env, tmp_
         rh.spin_until(h.node, lambda: h.status().get("chunks_published", 0) >= 1, 20,
                       "a chunk once camera_info arrived", [proc])
         assert proc.poll() is None
-    finally:
-        h.close()
-        rc = rh.stop_node(proc)
     log = (tmp_path / "inference.log").read_text()
-    assert rc == 0, log
     assert "no camera_info received on /camera/rgb/camera_info" in log
 
 
@@ -132,9 +135,7 @@ def test_a_publisher_with_incompatible_qos_is_reported(ros_env, tmp_path):
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
-    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", PARAMS)
-    h = rh.FrameFeeder("inference_feeder_best_effort")
-    try:
+    with fed_inference_node(ros_env, tmp_path, "inference_feeder_best_effort", PARAMS) as (proc, h):
         h.wait_connected(proc)
         assert h.status()["qos_incompatible"] == 0
         best_effort = h.node.create_publisher(Image, "/camera/rgb/image_color", qos_profile_sensor_data)
@@ -142,11 +143,7 @@ def test_a_publisher_with_incompatible_qos_is_reported(ros_env, tmp_path):
                       "the incompatible publisher to be reported", [proc])
         h.node.destroy_publisher(best_effort)
         assert proc.poll() is None
-    finally:
-        h.close()
-        rc = rh.stop_node(proc)
     log = (tmp_path / "inference.log").read_text()
-    assert rc == 0, log
     assert ("a publisher on /camera/rgb/image_color offers QoS incompatible with input_qos lossless "
             "(RELIABILITY): it sends this node nothing") in log
 
@@ -157,9 +154,7 @@ def test_intrinsics_parameter_replaces_camera_info(ros_env, tmp_path):
     from g3t_ros.ros import convert
 
     params = dict(PARAMS, use_imu=False, intrinsics=[30.0, 31.0, 8.0, 6.0])
-    proc = rh.start_node("inference_node", ros_env, tmp_path / "inference.log", params)
-    h = rh.FrameFeeder("inference_feeder_param_k")
-    try:
+    with fed_inference_node(ros_env, tmp_path, "inference_feeder_param_k", params) as (proc, h):
         h.wait_connected(proc, inputs=("image", "depth"))
         assert h.pub["info"].get_subscription_count() == 0
         h.publish_info()  # K_TEST: must not be used
@@ -169,10 +164,6 @@ def test_intrinsics_parameter_replaces_camera_info(ros_env, tmp_path):
         rh.spin_until(h.node, lambda: all(h.got[k] for k in ("points", "poses", "info")), 20,
                       "a chunk", [proc])
         pred = convert.chunk_from_messages(h.got["points"][0], h.got["poses"][0], h.got["info"][0])
-    finally:
-        h.close()
-        rc = rh.stop_node(proc)
-    assert rc == 0, (tmp_path / "inference.log").read_text()
     np.testing.assert_allclose(pred.intrinsics[0], [[15, 0, 4], [0, 15.5, 3], [0, 0, 1]])  # stride 2
 
 
