@@ -57,7 +57,7 @@ rclpy.shutdown()
 
 
 _SINK = """
-import json, resource, sys, time
+import json, os, sys, time
 from g3t_ros.allocator import keep_freed_memory
 keep_freed_memory()
 import rclpy
@@ -65,6 +65,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image, Imu
 from g3t_ros.io.bag_layout import TUM_TOPICS
+from g3t_ros.ros.replay import process_cpu_seconds
 from g3t_ros.ros.runtime import input_qos, reliable_qos, subscription_events
 rclpy.init()
 node = rclpy.create_node("g3t_bench_input_sink")
@@ -79,14 +80,13 @@ for key, msg_type, topic, qos in (("imu", Imu, "/imu", lossless), ("depth", Imag
     node.create_subscription(msg_type, topic, take(key), qos, event_callbacks=subscription_events())
 executor = SingleThreadedExecutor()
 executor.add_node(node)
-cpu = lambda: sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
 expected = json.loads(sys.argv[1])  # messages per input that the player will send
 print("ready", flush=True)
 first_cpu, last, total = None, (time.monotonic(), 0.0), 0
 while any(taken[k] < n for k, n in expected.items()) and time.monotonic() - last[0] < 30:
     executor.spin_once(timeout_sec=0.1)
     if sum(taken.values()) != total:
-        total, last = sum(taken.values()), (time.monotonic(), cpu())
+        total, last = sum(taken.values()), (time.monotonic(), process_cpu_seconds(os.getpid()))
         first_cpu = last[1] if first_cpu is None else first_cpu
 print(json.dumps({"sink_cpu_seconds": round(last[1] - (first_cpu or 0.0), 3), "taken": taken}), flush=True)
 """
@@ -96,12 +96,12 @@ def measure_input_floor(bag: pathlib.Path) -> dict:
     """The bag played as fast as DDS delivers it into a process that only takes the inference
     node's input topics (image, depth, IMU, /clock): the CPU that moving the bag costs with rclpy."""
     import json
-    import resource
 
     import rclpy
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
     from g3t_ros.ros.player import BagPlayer
+    from g3t_ros.ros.replay import process_cpu_seconds
     from g3t_ros.ros.runtime import BackgroundSpinner
 
     rclpy.init()
@@ -116,9 +116,9 @@ def measure_input_floor(bag: pathlib.Path) -> dict:
         if sink.stdout.readline().strip() != "ready":
             raise SystemExit("g3t bench replay: the input sink did not start")
         player.wait_for_subscribers(list(inputs.values()))
-        cpu0 = sum(resource.getrusage(resource.RUSAGE_SELF)[:2])
+        cpu0 = process_cpu_seconds(os.getpid())
         stats = player.play()
-        player_cpu = sum(resource.getrusage(resource.RUSAGE_SELF)[:2]) - cpu0
+        player_cpu = process_cpu_seconds(os.getpid()) - cpu0
         result = json.loads(sink.stdout.readline())  # the writers stay up until the sink has all
     finally:
         if sink is not None:
