@@ -1,10 +1,10 @@
-"""The VGGT / G3T networks: checkpoint layout against VGGT-1B's manifest, conversion, output
-ranges, frame-permutation symmetry, pose decoding, Procrustes-RANSAC, preprocessing."""
+"""The VGGT / G3T networks: checkpoint layouts against the published manifests (VGGT-1B, G3T),
+conversion, output ranges, frame-permutation symmetry, Procrustes-RANSAC, preprocessing sizes.
+Pose decoding: test_model_poses.py; checkpoint forms: test_model_checkpoints.py."""
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import pathlib
 
 import numpy as np
@@ -12,24 +12,26 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.geometry import R_grav_cam_from_up, rotation_error_deg
+from g3t_ros.geometry import rotation_error_deg
 from g3t_ros.model import convert, gravity_ransac
 from g3t_ros.model.checkpoint import CheckpointError, load_checkpoint, load_state_dict_strict
 from g3t_ros.model.factory import build_model
-from g3t_ros.model.g3t import LOCAL_FROM_VGGT, RELATIVE_FROM_VGGT
-from g3t_ros.model.poses import g3t_poses, intrinsics_from_fov, unproject_depth, vggt_T_world_cam
+from g3t_ros.model.g3t import GLOBAL_FROM_VGGT, LOCAL_FROM_VGGT
+from g3t_ros.model.poses import g3t_poses, invert_rigid, vggt_T_cam_world
 from g3t_ros.model.preprocess import PreprocessError, crop_resize_for, preprocess_images
 
-MANIFEST = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "model" / "vggt_1b_state_dict.tsv"
+MANIFESTS = pathlib.Path(__file__).resolve().parents[1].parent / "shared" / "model"
 DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
 
 
-def manifest_state_dict() -> dict[str, torch.Tensor]:
-    """Every tensor of VGGT-1B's model.pt, as meta tensors of the manifest's shape and dtype."""
-    if not MANIFEST.is_file():
-        pytest.skip(f"manifest not found at {MANIFEST}")
+def manifest_state_dict(name: str = "vggt_1b_state_dict.tsv") -> dict[str, torch.Tensor]:
+    """Every tensor of a published checkpoint (VGGT-1B's model.pt; G3T's model.safetensors), in
+    its order, as meta tensors of the manifest's shape and dtype."""
+    manifest = MANIFESTS / name
+    if not manifest.is_file():
+        pytest.skip(f"manifest not found at {manifest}")
     state = {}
-    for line in MANIFEST.read_text().splitlines():
+    for line in manifest.read_text().splitlines():
         if not line or line.startswith("#"):
             continue
         key, shape, dtype = line.split("\t")
@@ -54,14 +56,18 @@ def test_vggt_1b_loads_manifest_strictly():
     assert sum(p.numel() for p in model.parameters()) == 1_190_596_120  # 1,256,537,516 minus the track head
 
 
-def test_converted_manifest_loads_strictly_into_g3t_1b():
-    g3t_state = convert.convert_vggt_state_dict(manifest_state_dict())
-    assert not any(k.startswith(("camera_head.", "track_head.")) for k in g3t_state)
+def test_g3t_1b_is_the_published_layout_and_convert_vggt_writes_it():
+    """The published G3T's 1472 tensors (names, order, shapes) are this model's state dict, and
+    what convert-vggt makes from VGGT-1B's manifest, tensor for tensor in the same order."""
+    published = manifest_state_dict("g3t_1b_state_dict.tsv")
+    assert len(published) == 1472
     model = build_model("g3t", "1b", init="empty")
-    load_state_dict_strict(model, g3t_state)
-    assert tuple(g3t_state["local_camera_head.empty_pose_tokens"].shape) == (1, 1, 6)
-    assert tuple(g3t_state["relative_camera_head.embed_pose.weight"].shape) == (2048, 5)
-    assert tuple(g3t_state["relative_camera_head.pose_branch.fc2.weight"].shape) == (5, 1024)
+    as_listed = [(k, tuple(v.shape)) for k, v in published.items()]
+    assert [(k, tuple(v.shape)) for k, v in model.state_dict().items()] == as_listed
+    report = load_state_dict_strict(model, published)
+    assert (report.loaded, report.ignored, report.converted) == (1472, [], 0)
+    g3t_state = convert.convert_vggt_state_dict(manifest_state_dict())
+    assert [(k, tuple(v.shape)) for k, v in g3t_state.items()] == as_listed
 
 
 def test_wrong_model_checkpoint_lists_missing_and_unexpected(tmp_path):
@@ -70,7 +76,7 @@ def test_wrong_model_checkpoint_lists_missing_and_unexpected(tmp_path):
     with pytest.raises(CheckpointError) as err:
         load_checkpoint(build_model("g3t", "tiny", init="empty"), path)
     e = err.value
-    assert e.missing and all(k.startswith(("local_camera_head.", "relative_camera_head.")) for k in e.missing)
+    assert e.missing and all(k.startswith(("local_camera_head.", "global_camera_head.")) for k in e.missing)
     assert e.unexpected and all(k.startswith("camera_head.") for k in e.unexpected)
     assert "missing keys" in str(e) and "unexpected keys" in str(e) and "convert-vggt" in str(e)
     # a 1b checkpoint into the tiny model: shape mismatches are listed too
@@ -90,11 +96,15 @@ def test_missing_and_unreadable_checkpoint(tmp_path):
 
 
 def test_convert_cli_slices_the_camera_head(tmp_path):
+    """Both G3T heads of a converted checkpoint reproduce VGGT's first refinement step on the
+    kept encoding entries (VGGT's fov ReLU off, the G3T heads having none); written as
+    safetensors, in the published order."""
     torch.manual_seed(0)
     vggt = build_model("vggt", "tiny").eval()
+    vggt.camera_head.relu_from = None
     with torch.no_grad():  # the dropped components of the empty token at 0: iteration 1 then matches exactly
         vggt.camera_head.empty_pose_tokens.normal_()
-    src, dst = tmp_path / "vggt.pt", tmp_path / "g3t.pt"
+    src, dst = tmp_path / "vggt.pt", tmp_path / "g3t.safetensors"
     state = vggt.state_dict()
     state["track_head.tracker.query_ref_token"] = torch.zeros(1, 2, 1, 8)  # dropped, not an error
     torch.save(state, src)
@@ -102,11 +112,15 @@ def test_convert_cli_slices_the_camera_head(tmp_path):
     convert.add_arguments(parser)
     assert convert.run(parser.parse_args([str(src), str(dst), "--size", "tiny"])) == 0
     g3t = build_model("g3t", "tiny", init="empty")
-    load_checkpoint(g3t, dst)
+    assert load_checkpoint(g3t, dst).loaded == len(g3t.state_dict())
+    from safetensors import safe_open
+
+    with safe_open(dst, "pt") as f:
+        assert sorted(f.keys()) == sorted(g3t.state_dict())
     g3t.eval()
-    layer = torch.randn(1, 3, 6, 64)
+    layer = torch.randn(1, 3, 6, 2 * g3t.cfg.embed_dim)
     original = vggt.camera_head.empty_pose_tokens.detach().clone()
-    for head, index in ((g3t.local_camera_head, LOCAL_FROM_VGGT), (g3t.relative_camera_head, RELATIVE_FROM_VGGT)):
+    for head, index in ((g3t.local_camera_head, LOCAL_FROM_VGGT), (g3t.global_camera_head, GLOBAL_FROM_VGGT)):
         zeroed = original.clone()
         keep = torch.zeros(9, dtype=torch.bool)
         keep[list(index)] = True
@@ -117,7 +131,7 @@ def test_convert_cli_slices_the_camera_head(tmp_path):
             first = head(layer)[0]
         torch.testing.assert_close(first, first_vggt[..., list(index)], rtol=1e-5, atol=1e-5)
     a = g3t.local_camera_head.trunk[0].attn.qkv.weight
-    b = g3t.relative_camera_head.trunk[0].attn.qkv.weight
+    b = g3t.global_camera_head.trunk[0].attn.qkv.weight
     assert torch.equal(a, b) and a.data_ptr() != b.data_ptr()  # equal values, separate storage
     torch.testing.assert_close(g3t.aggregator.frame_blocks[1].mlp.fc1.weight, vggt.aggregator.frame_blocks[1].mlp.fc1.weight)
     parser_args = parser.parse_args([str(dst), str(tmp_path / "again.pt"), "--size", "tiny"])
@@ -136,28 +150,56 @@ def g3t_tiny():
     return model
 
 
-def test_output_shapes_and_ranges(g3t_tiny):
+def test_output_names_shapes_and_ranges(g3t_tiny):
     images = torch.rand(1, 3, 3, 56, 70)
     with torch.inference_mode():
         out = g3t_tiny(images)
-    assert out["local_enc"].shape == (1, 3, 6) and out["relative_enc"].shape == (1, 3, 5)
-    assert out["depth"].shape == (1, 3, 56, 70) and out["points"].shape == (1, 3, 56, 70, 3)
+    assert {k: tuple(v.shape) for k, v in out.items()} == {
+        "local_pose_enc": (1, 3, 6), "global_pose_enc": (1, 3, 5), "depth": (1, 3, 56, 70, 1),
+        "depth_conf": (1, 3, 56, 70), "world_points": (1, 3, 56, 70, 3), "world_points_conf": (1, 3, 56, 70)}
     assert bool((out["depth"] > 0).all()) and bool((out["depth_conf"] >= 1).all())
-    assert bool((out["points_conf"] >= 1).all())
-    assert bool((out["local_enc"][..., 4:] >= 0).all())  # fov through ReLU
-    T_g1_cam, R_grav_cam, _ = g3t_poses(out["local_enc"][0].numpy(), out["relative_enc"][0].numpy())
-    for T, R_gc in zip(T_g1_cam, R_grav_cam):
+    assert bool((out["world_points_conf"] >= 1).all())
+    poses = g3t_poses(out["local_pose_enc"][0].numpy(), out["global_pose_enc"][0].numpy())
+    for T, R_gc in zip(poses.T_chunk_cam, poses.R_grav_cam):
         np.testing.assert_allclose(R_gc @ R_gc.T, np.eye(3), atol=1e-9)
-        # R_g1_gi = R_g1_cam R_cam_gi: the relative rotation between gravity frames is about y only
+        # R_g1_gi = R_g1_cam R_cam_gi: the rotation between gravity frames is about y only
         R_g1_gi = T[:3, :3] @ R_gc.T
         np.testing.assert_allclose(R_g1_gi[1], [0, 1, 0], atol=1e-9)
         np.testing.assert_allclose(R_g1_gi[:, 1], [0, 1, 0], atol=1e-9)
         assert abs(np.linalg.det(R_g1_gi) - 1) < 1e-9
     vggt = build_model("vggt", "tiny").eval()
     with torch.inference_mode():
-        enc = vggt(images)["pose_enc"][0].numpy()
-    T = vggt_T_world_cam(enc)
+        out = vggt(images)
+    assert tuple(out["pose_enc"].shape) == (1, 3, 9) and bool((out["pose_enc"][..., 7:] >= 0).all())
+    T = invert_rigid(vggt_T_cam_world(out["pose_enc"][0].numpy()))
     np.testing.assert_allclose(np.einsum("nji,njk->nik", T[:, :3, :3], T[:, :3, :3]), np.repeat(np.eye(3)[None], 3, 0), atol=1e-9)
+
+
+def test_camera_heads_activations_as_published():
+    """With the last layer's weight at 0 and its bias b, a head's encoding is 4 b after its four
+    refinement steps whatever the tokens: G3T's heads keep it as it is (negative fov
+    included), VGGT's clamps its fov entries 7:9 at 0."""
+    torch.manual_seed(3)
+    images = torch.rand(1, 2, 3, 28, 42)
+    biases = {}
+    for kind, heads in (("g3t", ("local_camera_head", "global_camera_head")), ("vggt", ("camera_head",))):
+        model = build_model(kind, "tiny").eval()
+        for name in heads:
+            fc2 = getattr(model, name).pose_branch.fc2
+            with torch.no_grad():
+                fc2.weight.zero_()
+                fc2.bias.uniform_(-1, 1)
+                fc2.bias[-2:] = torch.tensor([-0.3, 0.2])  # one negative fov (or t_z, q_w for the global head)
+            biases[name] = fc2.bias.detach().clone()
+        with torch.inference_mode():
+            out = model(images)
+        if kind == "g3t":
+            torch.testing.assert_close(out["local_pose_enc"], (4 * biases["local_camera_head"]).expand(1, 2, 6))
+            torch.testing.assert_close(out["global_pose_enc"], (4 * biases["global_camera_head"]).expand(1, 2, 5))
+        else:
+            expected = 4 * biases["camera_head"]
+            expected[7:] = expected[7:].clamp(min=0)
+            torch.testing.assert_close(out["pose_enc"], expected.expand(1, 2, 9))
 
 
 def test_permuting_frames_2_to_n_permutes_outputs(g3t_tiny):
@@ -168,49 +210,11 @@ def test_permuting_frames_2_to_n_permutes_outputs(g3t_tiny):
         base = g3t_tiny(images)
         permuted = g3t_tiny(images[:, perm])
         swapped = g3t_tiny(images[:, [1, 0, 2, 3]])
-    for key in ("local_enc", "relative_enc", "depth", "depth_conf", "points", "points_conf"):
+    for key in base:
         torch.testing.assert_close(permuted[key], base[key][:, perm], rtol=1e-4, atol=1e-5)
     # frame 1 is special: putting another image first changes the predictions beyond reordering
-    for key in ("local_enc", "relative_enc"):
+    for key in ("local_pose_enc", "global_pose_enc"):
         assert not torch.allclose(swapped[key], base[key][:, [1, 0, 2, 3]], rtol=1e-3, atol=1e-3)
-
-
-def test_depth_unprojection_with_composed_poses_matches_the_scene():
-    """Encode known gravity-frame poses and intrinsics the way the G3T heads output them; decoding
-    and unprojecting depth must give the scene points the point head is trained to predict."""
-    rng = np.random.default_rng(3)
-    n, h, w = 3, 28, 42
-    K_true = np.array([[40.0, 0, w / 2], [0, 38.0, h / 2], [0, 0, 1]])
-    fov = np.array([[2 * math.atan(h / 2 / 38.0), 2 * math.atan(w / 2 / 40.0)]] * n)
-    R_grav_cam = [R_grav_cam_from_up(u) for u in ([0.1, -1, 0.2], [-0.2, -1, 0.05], [0, -1, -0.3])]
-    yaws, t = [0.0, 0.4, -0.7], rng.normal(size=(n, 3))
-    t[0] = 0
-    local, relative, T_g1_cam_true = [], [], []
-    for i in range(n):
-        R_y = Rotation.from_euler("y", yaws[i]).as_matrix()
-        q_cam_grav = Rotation.from_matrix(R_grav_cam[i].T).as_quat()   # x y z w
-        q_yaw = Rotation.from_matrix(R_y).as_quat()
-        local.append(np.r_[q_cam_grav, fov[i]])
-        relative.append(np.r_[q_yaw[1], q_yaw[3], t[i]])
-        T_gi_g1 = np.eye(4)
-        T_gi_g1[:3, :3], T_gi_g1[:3, 3] = R_y, t[i]
-        T_gi_cam = np.eye(4)
-        T_gi_cam[:3, :3] = R_grav_cam[i]
-        T_g1_cam_true.append(np.linalg.inv(T_gi_g1) @ T_gi_cam)
-    T_g1_cam, R_gc, yaw_removed = g3t_poses(np.array(local), np.array(relative))
-    K, clamped = intrinsics_from_fov(fov, h, w)
-    assert clamped == 0 and yaw_removed.max() < 1e-6
-    np.testing.assert_allclose(K, np.repeat(K_true[None], n, 0), atol=1e-9)
-    np.testing.assert_allclose(T_g1_cam, np.array(T_g1_cam_true), atol=1e-9)
-    depth = rng.uniform(1, 4, size=(n, h, w))
-    points = unproject_depth(depth, K, T_g1_cam)
-    v, u = 7, 30
-    cam = depth[2, v, u] * np.array([(u - w / 2) / 40.0, (v - h / 2) / 38.0, 1.0])
-    np.testing.assert_allclose(points[2, v, u], T_g1_cam_true[2][:3, :3] @ cam + T_g1_cam_true[2][:3, 3], rtol=1e-5)
-    # VGGT: unprojecting with camera-to-world poses from the 9-D encoding gives the same world points
-    T_cam_world = np.linalg.inv(np.array(T_g1_cam_true))
-    enc = np.concatenate([T_cam_world[:, :3, 3], Rotation.from_matrix(T_cam_world[:, :3, :3]).as_quat(), fov], axis=1)
-    np.testing.assert_allclose(unproject_depth(depth, K, vggt_T_world_cam(enc)), points, rtol=1e-5, atol=1e-5)
 
 
 # -- Procrustes-RANSAC --------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up, up_from_accel
 from g3t_ros.model import memory
 from g3t_ros.model.factory import build_model
-from g3t_ros.model.poses import unproject_depth
+from g3t_ros.model.poses import roll_pitch_only, unproject_depth
 
 ACCEL = np.array([0.8, -9.6, 1.1])  # TUM accelerometer axes: up_cam ~ (-ax, -ay, az)
 
@@ -52,6 +52,17 @@ def test_g3t_backend_chunk(checkpoints):
     np.testing.assert_allclose(chunk_d.points, unproject_depth(chunk.depth, chunk.intrinsics, chunk.T_chunk_cam),
                                rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(chunk_d.conf, chunk.depth_conf)
+    # project_roll_pitch: the same poses and points, R_grav_cam reduced to roll and pitch, the yaw reported
+    chunk_rp = make_backend("g3t", checkpoint=str(checkpoints["g3t"]), size="tiny", device="cpu",
+                            project_roll_pitch=True).predict(frames(), chunk_id=7)
+    np.testing.assert_array_equal(chunk_rp.T_chunk_cam, chunk.T_chunk_cam)
+    np.testing.assert_array_equal(chunk_rp.points, chunk.points)
+    R_rp, yaw_deg = roll_pitch_only(np.swapaxes(chunk.R_grav_cam, 1, 2))
+    np.testing.assert_allclose(chunk_rp.R_grav_cam, R_rp, atol=1e-12)
+    assert chunk.info["local_yaw_deg_max"] == chunk_rp.info["local_yaw_deg_max"] == pytest.approx(yaw_deg.max())
+    assert (chunk.info["project_roll_pitch"], chunk_rp.info["project_roll_pitch"]) == (False, True)
+    for R_gc in chunk_rp.R_grav_cam:                # roll and pitch only: no yaw left
+        np.testing.assert_allclose(roll_pitch_only(R_gc.T[None])[1], 0.0, atol=1e-6)
 
 
 def test_vggt_backend_camera_and_imu_gravity(checkpoints):
@@ -84,7 +95,7 @@ def test_bad_checkpoints(checkpoints, tmp_path):
     with pytest.raises(BackendError) as err:
         make_backend("g3t", checkpoint=str(checkpoints["vggt"]), size="tiny", device="cpu")
     msg = str(err.value)
-    assert "missing keys: local_camera_head." in msg and "unexpected keys: camera_head." in msg
+    assert "missing keys: global_camera_head." in msg and "unexpected keys: camera_head." in msg
 
 
 def test_bad_chunks(checkpoints, monkeypatch):

@@ -2,11 +2,13 @@
 or gravity-frame with ``gravity="imu"``).  Users bring the checkpoint; nothing is downloaded.
 
 Outputs are at the network resolution (width 518, e.g. 518x392 for 640x480 input), with
-intrinsics from the predicted field of view, colours from the preprocessed images and
-``metric=False`` (the scale is the network's).
+intrinsics from the predicted field of view (clamped into [1, 179] degrees and counted in
+``info["fov_clamped"]``), colours from the preprocessed images and ``metric=False`` (the scale is
+the network's).
 """
 from __future__ import annotations
 
+import logging
 import pathlib
 import time
 from typing import Sequence
@@ -20,11 +22,14 @@ from g3t_ros.frame import Frame
 POINTS_FROM = ("point_head", "depth")
 MEMORY_HEADROOM = 0.9  # fraction of the free memory a chunk may plan to use
 
+log = logging.getLogger(__name__)
+
 
 class _NetworkBackend(Backend):
     """Shared loading, memory checks and inference; subclasses turn outputs into chunks.
 
-    checkpoint:  path to a state dict of this model (required).
+    checkpoint:  this model's weights (required): a model folder (config.json + model.safetensors
+                 or pytorch_model.bin), a .safetensors file, or a .pt/.pth/.bin state dict.
     size:        "1b" (VGGT-1B layout) or "tiny" (tests).
     device:      "auto" (CUDA if available), "cpu", "cuda", "cuda:1", ...
     points_from: "point_head" (default) or "depth" (depth unprojected with the composed poses,
@@ -41,9 +46,10 @@ class _NetworkBackend(Backend):
                  frames_per_slice: int | None = None):
         import torch  # heavy: only when a network backend is built
 
-        from g3t_ros.model.checkpoint import CheckpointError, load_checkpoint
+        from g3t_ros.model.checkpoint import CheckpointError
         from g3t_ros.model.config import get_config
-        from g3t_ros.model.factory import build_model, prepare_for_inference, resolve_device
+        from g3t_ros.model.factory import resolve_device
+        from g3t_ros.model.inference import load_for_inference
 
         if not checkpoint:
             raise BackendError(f"the {self.name} backend needs a checkpoint: pass checkpoint=PATH "
@@ -61,12 +67,11 @@ class _NetworkBackend(Backend):
         self.points_from = points_from
         self.max_frames_in_memory = None if max_frames_in_memory is None else int(max_frames_in_memory)
         self.frames_per_slice = int(frames_per_slice or (4 if self.device.type == "cuda" else 1))
-        model = build_model(self.model_kind, size, init="empty")
         try:
-            self.load_report = load_checkpoint(model, self.checkpoint)
+            self.model, self.load_report = load_for_inference(self.model_kind, size, self.checkpoint, self.device)
         except CheckpointError as exc:
             raise BackendError(str(exc)) from exc
-        self.model = prepare_for_inference(model, self.device)
+        (log.warning if self.load_report.converted else log.info)("%s backend: %s", self.name, self.load_report.summary())
         self._torch = torch
 
     # -- memory -------------------------------------------------------------------------------
@@ -99,6 +104,7 @@ class _NetworkBackend(Backend):
     # -- inference ----------------------------------------------------------------------------
     def _run(self, frames: Sequence[Frame]):
         """Preprocess and run the network: (outputs as numpy (S, ...) arrays, Preprocessed, info)."""
+        from g3t_ros.model.inference import run_network
         from g3t_ros.model.preprocess import PreprocessError, crop_resize_for, preprocess_images
 
         torch = self._torch
@@ -115,10 +121,7 @@ class _NetworkBackend(Backend):
             raise BackendError(str(exc)) from exc
         start = time.perf_counter()
         try:
-            with torch.inference_mode():
-                images = torch.from_numpy(pre.images).to(self.device)[None]
-                out = self.model(images, frames_per_slice=self.frames_per_slice)
-                arrays = {k: v[0].float().cpu().numpy() for k, v in out.items()}
+            arrays = run_network(self.model, pre.images, self.device, self.frames_per_slice)
         except torch.OutOfMemoryError as exc:
             raise self._oom_error(len(frames), net_hw, exc) from exc
         except RuntimeError as exc:
@@ -128,6 +131,7 @@ class _NetworkBackend(Backend):
         info = {"backend": self.name, "device": str(self.device), "network_s": time.perf_counter() - start,
                 "points_from": self.points_from, "checkpoint": self.checkpoint,
                 "ignored_tensors": len(self.load_report.ignored)}
+        arrays["depth"] = arrays["depth"][..., 0]
         for k, v in arrays.items():
             if k.endswith("_conf"):  # 1 + exp(c) may overflow for very confident pixels
                 np.nan_to_num(v, copy=False, posinf=np.finfo(np.float32).max)
@@ -141,7 +145,7 @@ class _NetworkBackend(Backend):
         if self.points_from == "depth":
             points, conf = unproject_depth(out["depth"], K, T_chunk_cam), out["depth_conf"]
         else:
-            points, conf = out["points"], out["points_conf"]
+            points, conf = out["world_points"], out["world_points_conf"]
         return ChunkPrediction(
             chunk_id=int(chunk_id), kind=kind, stamps=np.array([f.stamp_ns for f in frames], dtype=np.int64),
             frame=frame, points=np.ascontiguousarray(points, dtype=np.float32),
@@ -152,21 +156,36 @@ class _NetworkBackend(Backend):
 
 
 class G3TBackend(_NetworkBackend):
-    """G3T: pointmaps in the first frame's gravity frame; per-frame camera-to-gravity from the
-    local camera head, poses composed from the local and relative heads."""
+    """G3T as published: pointmaps in the first frame's gravity frame; camera poses
+    w2c = [R_cam_grav | 0] @ w2g from the local and global heads, the local rotation as predicted.
+
+    project_roll_pitch: report each frame's camera-to-gravity rotation reduced to roll and pitch
+                 (its gravity direction kept, its yaw about gravity dropped) instead of the local
+                 head's rotation; camera poses and points are unchanged.  Either way
+                 ``info["local_yaw_deg_max"]`` is the largest such yaw of the chunk (about 0 for
+                 trained weights).
+    """
 
     name = "g3t"
     model_kind = "g3t"
 
+    def __init__(self, checkpoint: str | None = None, project_roll_pitch: bool = False, **kwargs):
+        self.project_roll_pitch = bool(project_roll_pitch)
+        super().__init__(checkpoint=checkpoint, **kwargs)
+
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
-        from g3t_ros.model.poses import g3t_poses, intrinsics_from_fov
+        from g3t_ros.model.poses import clamp_fov, g3t_poses, intrinsics_from_fov, roll_pitch_only
 
         out, pre, info = self._run(frames)
         h, w = pre.net_hw
-        K, clamped = intrinsics_from_fov(out["local_enc"][:, 4:6], h, w)
-        T_chunk_cam, R_grav_cam, yaw_removed = g3t_poses(out["local_enc"], out["relative_enc"])
-        info.update(fov_clamped=clamped, local_yaw_removed_deg_max=float(yaw_removed.max()))
-        return self._chunk(frames, chunk_id, kind, "gravity", out, pre, info, T_chunk_cam, R_grav_cam, K)
+        fov, clamped = clamp_fov(out["local_pose_enc"][:, 4:6])
+        K = intrinsics_from_fov(fov, h, w)
+        poses = g3t_poses(out["local_pose_enc"], out["global_pose_enc"])
+        R_grav_cam_rp, yaw_deg = roll_pitch_only(poses.R_cam_grav)
+        R_grav_cam = R_grav_cam_rp if self.project_roll_pitch else poses.R_grav_cam
+        info.update(fov_clamped=clamped, local_yaw_deg_max=float(yaw_deg.max()),
+                    project_roll_pitch=self.project_roll_pitch)
+        return self._chunk(frames, chunk_id, kind, "gravity", out, pre, info, poses.T_chunk_cam, R_grav_cam, K)
 
 
 class VGGTBackend(_NetworkBackend):
@@ -205,14 +224,15 @@ class VGGTBackend(_NetworkBackend):
 
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
         from g3t_ros.geometry import R_grav_cam_from_up
-        from g3t_ros.model.poses import UP_GRAV, intrinsics_from_fov, vggt_T_world_cam
+        from g3t_ros.model.poses import UP_GRAV, clamp_fov, intrinsics_from_fov, invert_rigid, vggt_T_cam_world
 
         R_g1_c1 = self._R_grav_cam1(frames[0]) if self.gravity == "imu" and len(frames) else None
         out, pre, info = self._run(frames)
         h, w = pre.net_hw
         n = len(frames)
-        K, clamped = intrinsics_from_fov(out["pose_enc"][:, 7:9], h, w)
-        T_chunk_cam = vggt_T_world_cam(out["pose_enc"])
+        fov, clamped = clamp_fov(out["pose_enc"][:, 7:9])
+        K = intrinsics_from_fov(fov, h, w)
+        T_chunk_cam = invert_rigid(vggt_T_cam_world(out["pose_enc"]))
         info.update(fov_clamped=clamped, gravity=self.gravity)
         if R_g1_c1 is None:
             return self._chunk(frames, chunk_id, kind, "camera", out, pre, info, T_chunk_cam,
@@ -220,7 +240,7 @@ class VGGTBackend(_NetworkBackend):
         T_g1_c1 = np.eye(4)
         T_g1_c1[:3, :3] = R_g1_c1
         T_chunk_cam = T_g1_c1 @ T_chunk_cam
-        out["points"] = out["points"] @ R_g1_c1.T.astype(np.float32)
+        out["world_points"] = out["world_points"] @ R_g1_c1.T.astype(np.float32)
         up_cam = np.einsum("nji,j->ni", T_chunk_cam[:, :3, :3], UP_GRAV)  # R_cam_g1 @ up
         R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up_cam])
         return self._chunk(frames, chunk_id, kind, "gravity", out, pre, info, T_chunk_cam, R_grav_cam, K)

@@ -36,3 +36,7 @@ class ImageDecodeError(InputError, ValueError):
 
 class BagWriteError(InputError):
     """A bag cannot be written (e.g. the output exists already)."""
+
+
+class MediaError(InputError, ValueError):
+    """An image folder or video is unusable (no image in it, an unreadable image or video)."""

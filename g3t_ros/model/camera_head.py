@@ -5,8 +5,9 @@ It reads the camera token (index 0) of every image from the last aggregator laye
 embedded and modulates the LayerNorm-ed tokens (adaptive LayerNorm: shift, scale, gate), a
 trunk of transformer blocks attends across images, and an MLP predicts an update of the
 encoding.  Output widths: 9 for VGGT (translation 3, quaternion xyzw 4, fov 2), 6 for G3T's
-local head (quaternion 4, fov 2), 5 for G3T's relative head (q_y, q_w, translation 3).
-ReLU is applied to the field-of-view slice (``relu_from``: its first index), as VGGT does.
+local head (quaternion 4, fov 2), 5 for G3T's global head (translation 3, q_y, q_w).
+``relu_from``: ReLU on the encoding from this index on (VGGT: 7, its field of view); None for
+no activation (both G3T heads, as published).
 """
 from __future__ import annotations
 

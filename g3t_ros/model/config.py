@@ -1,5 +1,6 @@
 """Model sizes.  ``1b`` is VGGT-1B (every name and shape as in facebook/VGGT-1B's model.pt);
-``tiny`` keeps the architecture but shrinks every width and depth, for tests on a CPU."""
+``tiny`` keeps the architecture but shrinks every width and depth (112k parameters), for tests
+on a CPU and the known-answer fixture made with the published code."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -54,8 +55,8 @@ class ModelConfig:
 CONFIGS: dict[str, ModelConfig] = {
     "1b": ModelConfig(),
     "tiny": ModelConfig(
-        embed_dim=32, dino_depth=2, dino_heads=2, depth=4, heads=2, head_layers=(0, 1, 2, 3),
-        dpt_features=16, dpt_channels=(8, 16, 32, 32), camera_depth=2, camera_heads=2,
+        img_size=70, embed_dim=16, dino_depth=2, dino_heads=2, depth=4, heads=2, head_layers=(0, 1, 2, 3),
+        dpt_features=8, dpt_channels=(4, 8, 16, 16), camera_depth=1, camera_heads=2,
     ),
 }
 

@@ -1,15 +1,18 @@
-"""Camera encodings of VGGT and G3T -> poses and intrinsics (numpy, float64), and depth
-unprojection.
+"""Camera encodings of VGGT and G3T -> poses and intrinsics (numpy, float64), as the published
+``pose_encoding_to_extri_intri`` decodes them, and depth unprojection.
 
 Conventions: camera frames are OpenCV optical; pixel coordinates are integer at pixel centres
 with the principal point at (W/2, H/2) as VGGT predicts it.  Gravity frames have y down.
-VGGT: ``pose_enc`` = (t, q_xyzw, fov_h, fov_w) of T_cam_world (world = first camera).
-G3T:  ``local_enc`` = (q_xyzw of R_cam_grav, fov_h, fov_w); ``relative_enc`` = (q_y, q_w, t) of
-T_grav_g1 (the frame's gravity frame from the first frame's gravity frame, a yaw + translation).
+Quaternions are (x, y, z, w), normalised here (the published ``quat_to_mat`` divides by |q|^2).
+VGGT: ``pose_enc`` = (t, q, fov_h, fov_w) of w2c = T_cam_world (world = first camera).
+G3T:  ``local_pose_enc`` = (q, fov_h, fov_w) of g2c = R_cam_grav; ``global_pose_enc`` =
+(t, q_y, q_w) of w2g = T_grav_world, the rotation being (0, q_y, 0, q_w); the chunk's world is
+the first image's gravity frame.  w2c = [g2c | 0] @ w2g.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,19 +24,26 @@ FOV_MAX = math.radians(179.0)
 UP_GRAV = np.array([0.0, -1.0, 0.0])  # "up" in a gravity frame (y points down)
 
 
-def intrinsics_from_fov(fov: np.ndarray, height: int, width: int) -> tuple[np.ndarray, int]:
-    """fov (N, 2) = (fov_h, fov_w) radians -> (K (N, 3, 3), number of fov values clamped into
-    [1, 179] degrees).  fy = (H/2) / tan(fov_h/2), fx = (W/2) / tan(fov_w/2), c = (W/2, H/2)."""
+def intrinsics_from_fov(fov: np.ndarray, height: int, width: int) -> np.ndarray:
+    """fov (N, 2) = (fov_h, fov_w) radians -> K (N, 3, 3): fy = (H/2) / tan(fov_h/2),
+    fx = (W/2) / tan(fov_w/2), c = (W/2, H/2).  No clamping (a negative fov gives a negative
+    focal length, as published); see ``clamp_fov``."""
     fov = np.asarray(fov, dtype=np.float64)
-    clamped = np.clip(np.nan_to_num(fov, nan=FOV_MIN), FOV_MIN, FOV_MAX)
-    n_clamped = int(np.count_nonzero(clamped != fov))
     K = np.zeros((fov.shape[0], 3, 3))
-    K[:, 0, 0] = (width / 2.0) / np.tan(clamped[:, 1] / 2.0)
-    K[:, 1, 1] = (height / 2.0) / np.tan(clamped[:, 0] / 2.0)
+    with np.errstate(divide="ignore"):  # a zero fov gives an infinite focal length, as published
+        K[:, 0, 0] = (width / 2.0) / np.tan(fov[:, 1] / 2.0)
+        K[:, 1, 1] = (height / 2.0) / np.tan(fov[:, 0] / 2.0)
     K[:, 0, 2] = width / 2.0
     K[:, 1, 2] = height / 2.0
     K[:, 2, 2] = 1.0
-    return K, n_clamped
+    return K
+
+
+def clamp_fov(fov: np.ndarray) -> tuple[np.ndarray, int]:
+    """(fov clamped into [1, 179] degrees with NaN -> 1 degree, number of values changed)."""
+    fov = np.asarray(fov, dtype=np.float64)
+    clamped = np.clip(np.nan_to_num(fov, nan=FOV_MIN), FOV_MIN, FOV_MAX)
+    return clamped, int(np.count_nonzero(clamped != fov))
 
 
 def _rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -50,48 +60,58 @@ def invert_rigid(T: np.ndarray) -> np.ndarray:
     return _rigid(R_inv, -np.einsum("...ij,...j->...i", R_inv, T[..., :3, 3]))
 
 
-def _unit_quat(q: np.ndarray) -> np.ndarray:
+def _rotation(q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions xyzw of any non-zero norm -> (N, 3, 3); a zero quaternion -> identity."""
     norm = np.linalg.norm(q, axis=-1, keepdims=True)
-    safe = np.where(norm > 1e-12, norm, 1.0)
     identity = np.zeros_like(q)
     identity[..., 3] = 1.0
-    return np.where(norm > 1e-12, q / safe, identity)
+    return R_from_quat_xyzw(np.where(norm > 1e-12, q / np.where(norm > 1e-12, norm, 1.0), identity))
 
 
-def vggt_T_world_cam(pose_enc: np.ndarray) -> np.ndarray:
-    """VGGT (N, 9) encodings -> (N, 4, 4) camera-to-world poses (world = first camera frame)."""
+def vggt_T_cam_world(pose_enc: np.ndarray) -> np.ndarray:
+    """VGGT (N, 9) encodings -> (N, 4, 4) w2c (world = first camera frame)."""
     enc = np.asarray(pose_enc, dtype=np.float64)
-    T_cam_world = _rigid(R_from_quat_xyzw(_unit_quat(enc[:, 3:7])), enc[:, :3])
-    return invert_rigid(T_cam_world)
+    return _rigid(_rotation(enc[:, 3:7]), enc[:, :3])
 
 
-def yaw_quaternion(q_yw: np.ndarray) -> np.ndarray:
-    """(N, 2) (q_y, q_w) -> (N, 4) unit quaternions xyzw (0, q_y, 0, q_w): rotations about y."""
-    q = np.zeros((q_yw.shape[0], 4))
-    q[:, 1] = q_yw[:, 0]
-    q[:, 3] = q_yw[:, 1]
-    return _unit_quat(q)
+@dataclass(frozen=True)
+class G3TPoses:
+    """Decoded G3T camera encodings of N images; the chunk frame is the first image's gravity
+    frame.  T_cam_chunk is the published w2c, T_grav_chunk w2g, R_cam_grav g2c."""
+
+    T_cam_chunk: np.ndarray   # (N, 4, 4) = [R_cam_grav | 0] @ T_grav_chunk
+    T_grav_chunk: np.ndarray  # (N, 4, 4) a rotation about y and a translation
+    R_cam_grav: np.ndarray    # (N, 3, 3) as the local head predicts it
+
+    @property
+    def T_chunk_cam(self) -> np.ndarray:
+        return invert_rigid(self.T_cam_chunk)
+
+    @property
+    def R_grav_cam(self) -> np.ndarray:
+        return np.swapaxes(self.R_cam_grav, -1, -2)
 
 
-def g3t_poses(local_enc: np.ndarray, relative_enc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """G3T encodings -> (T_g1_cam (N, 4, 4) camera-to-chunk poses, R_grav_cam (N, 3, 3), yaw
-    removed from the local rotation (N,) degrees).
+def g3t_poses(local_pose_enc: np.ndarray, global_pose_enc: np.ndarray) -> G3TPoses:
+    """G3T (N, 6) local and (N, 5) global encodings -> poses, as published (the local rotation
+    used as predicted)."""
+    local = np.asarray(local_pose_enc, dtype=np.float64)
+    glob = np.asarray(global_pose_enc, dtype=np.float64)
+    q_yaw = np.zeros((glob.shape[0], 4))
+    q_yaw[:, 1], q_yaw[:, 3] = glob[:, 3], glob[:, 4]
+    T_grav_chunk = _rigid(_rotation(q_yaw), glob[:, :3])
+    R_cam_grav = _rotation(local[:, :4])
+    T_cam_chunk = _rigid(R_cam_grav, np.zeros((local.shape[0], 3))) @ T_grav_chunk
+    return G3TPoses(T_cam_chunk=T_cam_chunk, T_grav_chunk=T_grav_chunk, R_cam_grav=R_cam_grav)
 
-    The local rotation is projected onto roll and pitch only (its gravity direction is kept, a
-    residual yaw about gravity, which a trained head predicts as ~0, is dropped) so that
-    R_grav_cam is a valid camera-to-gravity rotation; the composed pose uses the projected one:
-    T_g1_cam = T_g1_gi @ [R_grav_cam | 0] with T_gi_g1 = [R_y(q_y, q_w) | t].
-    """
-    local = np.asarray(local_enc, dtype=np.float64)
-    rel = np.asarray(relative_enc, dtype=np.float64)
-    R_cam_grav_raw = R_from_quat_xyzw(_unit_quat(local[:, :4]))
-    up_cam = R_cam_grav_raw @ UP_GRAV
+
+def roll_pitch_only(R_cam_grav: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3, 3) gravity-to-camera rotations -> (R_grav_cam reached by roll and pitch only, with
+    the same gravity direction; the |yaw| in degrees about gravity this drops)."""
+    up_cam = R_cam_grav @ UP_GRAV
     R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up_cam])
-    residual = np.einsum("nij,njk->nik", R_grav_cam, R_cam_grav_raw)  # a rotation about y
-    yaw_removed = np.degrees(np.abs(np.arctan2(residual[:, 0, 2], residual[:, 0, 0])))
-    T_gi_g1 = _rigid(R_from_quat_xyzw(yaw_quaternion(rel[:, :2])), rel[:, 2:5])
-    T_g1_cam = invert_rigid(T_gi_g1) @ _rigid(R_grav_cam, np.zeros((local.shape[0], 3)))
-    return T_g1_cam, R_grav_cam, yaw_removed
+    residual = R_grav_cam @ R_cam_grav  # a rotation about y
+    return R_grav_cam, np.degrees(np.abs(np.arctan2(residual[:, 0, 2], residual[:, 0, 0])))
 
 
 def unproject_depth(depth: np.ndarray, K: np.ndarray, T_chunk_cam: np.ndarray) -> np.ndarray:

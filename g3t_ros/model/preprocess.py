@@ -1,16 +1,19 @@
-"""VGGT's "crop" preprocessing: resize to width 518 with the height rounded to a multiple of 14
-(keeping the aspect ratio), then centre-crop the height to at most 518.  TUM 640x480 -> 518x392.
+"""The published preprocessing (VGGT's ``load_and_preprocess_images``, crop mode): resize with
+Pillow's BICUBIC filter to width 518 and height round(h * 518 / w / 14) * 14 (keeping the aspect
+ratio), scale to [0, 1] (float32, / 255), then centre-crop the height to at most 518.
+TUM 640x480 -> 518x392.  For image files read as published (``g3t_ros.io.image_sources.read_rgb``)
+the network input is bit-identical to the published loader's.
 
-Pixel convention: integer pixel coordinates at pixel centres (as OpenCV and VGGT's
-unprojection use), so a resize by s maps u -> (u + 0.5) s - 0.5.
+Pixel convention: integer pixel coordinates at pixel centres (as OpenCV, Pillow's resampling
+and VGGT's unprojection use), so a resize by s maps u -> (u + 0.5) s - 0.5.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Sequence
 
-import cv2
 import numpy as np
+from PIL import Image
 
 NETWORK_WIDTH = 518
 PATCH = 14
@@ -97,8 +100,7 @@ def preprocess_images(rgbs: Sequence[np.ndarray]) -> Preprocessed:
                 f"-> network {maps[0].net_hw[1]}x{maps[0].net_hw[0]}, image {i} is {rgb.shape[1]}x{rgb.shape[0]} "
                 f"-> {m.net_hw[1]}x{m.net_hw[0]}; use one aspect ratio per chunk")
         resized_h = int(round(m.src_hw[0] * m.scale_y))
-        shrink = m.net_hw[1] < rgb.shape[1]
-        out = cv2.resize(rgb, (m.net_hw[1], resized_h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_CUBIC)
+        out = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((m.net_hw[1], resized_h), Image.Resampling.BICUBIC))
         colors.append(out[m.crop_top:m.crop_top + m.net_hw[0]])
         maps.append(m)
     colors_arr = np.ascontiguousarray(np.stack(colors))
