@@ -57,6 +57,16 @@ def tum_pairs() -> pathlib.Path:
 
 
 @pytest.fixture(scope="session")
+def tum_bz2_bag(tum_rpy, tmp_path_factory) -> pathlib.Path:
+    """The first 8 frames of the real sequence as an official-style ROS 1 bag with bz2 chunks
+    (17 MB of messages in 10 chunks), by the project's writer."""
+    from g3t_ros.io.convert import convert_tum_folder
+
+    return convert_tum_folder(tum_rpy, tmp_path_factory.mktemp("bz2") / "fr1_bz2.bag", "ros1", compress=True,
+                              max_frames=8)
+
+
+@pytest.fixture(scope="session")
 def colcon_install(tmp_path_factory) -> pathlib.Path:
     """Build this package with colcon into a fresh workspace once per session.
 
