@@ -145,8 +145,8 @@ def test_a_thinned_store_round_trips_and_the_loaded_mapper_thins_alike(loop_scen
     first.save(tmp_path / "state")
     loaded = Mapper.load(tmp_path / "state")
     assert loaded.stats == first.stats
-    for cid, T in first.chunk_poses().items():
-        assert np.array_equal(loaded.chunk_poses()[cid], T)
+    for cid, T in first.chunk_poses().items():  # re-solved on load: the last bits follow the CPU's float path
+        np.testing.assert_allclose(loaded.chunk_poses()[cid], T, rtol=1e-12, atol=1e-12)
 
     def same_store(a: Mapper, b: Mapper) -> None:
         assert a.store.level == b.store.level and a.store.counts == b.store.counts

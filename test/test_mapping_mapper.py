@@ -190,9 +190,12 @@ def test_save_load_gives_the_same_poses_and_continues(scene, tmp_path):
     half.save(tmp_path / "state")  # overwriting is atomic too
     assert sorted(p.name for p in tmp_path.iterdir()) == ["state"]
     loaded = Mapper.load(tmp_path / "state")
-    for cid, T in half.chunk_poses().items():
-        assert np.array_equal(loaded.chunk_poses()[cid], T)
-    assert np.array_equal(loaded.map_cloud()[0], half.map_cloud()[0]) and loaded.stats == half.stats
+    for cid, T in half.chunk_poses().items():  # re-solved on load: the last bits follow the CPU's float path
+        np.testing.assert_allclose(loaded.chunk_poses()[cid], T, rtol=1e-12, atol=1e-12)
+    (xyz_loaded, rgb_loaded), (xyz_half, rgb_half) = loaded.map_cloud(), half.map_cloud()
+    np.testing.assert_allclose(xyz_loaded, xyz_half, rtol=1e-6, atol=1e-6)  # float32 points of those poses
+    np.testing.assert_array_equal(rgb_loaded, rgb_half)
+    assert loaded.stats == half.stats
     for c in chunks[3:]:
         assert loaded.add_chunk(c).accepted
     assert np.allclose(loaded.trajectory().T_world_cam, full.trajectory().T_world_cam, atol=1e-4)

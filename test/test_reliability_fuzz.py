@@ -560,7 +560,7 @@ def test_mapper_node_counts_bad_chunks_and_keeps_mapping(ros_context, tmp_path, 
     ref_traj, (ref_xyz, ref_rgb) = mapped_reference
     np.testing.assert_array_equal(traj.stamps_ns, ref_traj.stamps_ns)
     np.testing.assert_allclose(traj.T_world_cam, ref_traj.T_world_cam, atol=1e-9)
-    np.testing.assert_array_equal(xyz, ref_xyz)
+    np.testing.assert_allclose(xyz, ref_xyz, rtol=1e-6, atol=1e-6)  # float32 points placed by those poses
     np.testing.assert_array_equal(rgb, ref_rgb)
 
 

@@ -118,32 +118,6 @@ def test_unreadable_bag_is_one_clear_error_before_any_node_starts(tmp_path, caps
     assert not (tmp_path / "run" / "logs" / "inference_node.log").exists()
 
 
-def test_replay_dds_profile_sets_a_50_ms_heartbeat_unless_the_user_has_profiles(monkeypatch, tmp_path):
-    import os
-    import tempfile
-    import xml.etree.ElementTree as ET
-
-    from g3t_ros.ros.replay import FASTDDS_PROFILE_VARS, use_replay_dds_profile
-
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    for name in FASTDDS_PROFILE_VARS:
-        monkeypatch.delenv(name, raising=False)
-    path = use_replay_dds_profile()
-    assert path is not None and os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] == path
-    assert pathlib.Path(path).parent == tmp_path
-    ns = {"dds": "http://www.eprosima.com"}
-    writer = ET.parse(path).getroot().find("dds:profiles/dds:data_writer", ns)
-    assert writer.get("is_default_profile") == "true"
-    period = writer.find("dds:times/dds:heartbeat_period", ns)
-    assert int(period.find("dds:sec", ns).text) + int(period.find("dds:nanosec", ns).text) * 1e-9 == 0.05
-    assert sorted(p.name for p in tmp_path.iterdir()) == [pathlib.Path(path).name]  # no staging file left
-    assert use_replay_dds_profile() is None and os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] == path  # set once
-
-    monkeypatch.setenv("FASTDDS_DEFAULT_PROFILES_FILE", "/users/own.xml")
-    assert use_replay_dds_profile() is None
-    assert os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] == "/users/own.xml"
-
-
 def test_input_floor_benchmark_delivers_every_input_message(synth_sequence, ros_env):
     """``g3t bench replay --input-floor``: the bag into a process that only takes the inputs;
     every image, depth image and IMU sample must arrive (the benchmark refuses otherwise)."""

@@ -209,15 +209,19 @@ def test_mapper_on_another_host_gives_the_single_host_map_and_trajectory(hosts, 
                         "worker_errors"):
             assert inf[counter] == 0, (name, counter, inf)
         assert len(clouds[name]) == mapper["chunks_mapped"] == EXPECTED_CHUNKS, (name, mapper)
-    assert clouds["two"] == clouds["single"], "the inference node made different chunks from the same bag"
+    # Two runs of the same bag: equal within float32 noise (each run's threads may order work differently).
+    for got, want in zip(clouds["two"], clouds["single"]):
+        assert len(got) == len(want), "the inference node made different chunks from the same bag"
+        np.testing.assert_allclose(np.frombuffer(got, np.float32), np.frombuffer(want, np.float32),
+                                   rtol=1e-5, atol=1e-6, equal_nan=True)
     traj = {name: read_tum_trajectory(run / "trajectory.txt") for name, run in runs.items()}
     assert len(traj["single"].stamps_ns) == FRAMES // KEYFRAME_EVERY
     np.testing.assert_array_equal(traj["two"].stamps_ns, traj["single"].stamps_ns)
-    np.testing.assert_array_equal(traj["two"].T_world_cam, traj["single"].T_world_cam)
+    np.testing.assert_allclose(traj["two"].T_world_cam, traj["single"].T_world_cam, rtol=0, atol=1e-6)
     maps = {name: read_ply(run / "map.ply") for name, run in runs.items()}
-    assert len(maps["single"][0]) > 10_000
-    for got, want in zip(maps["two"], maps["single"]):
-        np.testing.assert_array_equal(got, want)
+    assert len(maps["single"][0]) > 10_000 and len(maps["two"][0]) == len(maps["single"][0])
+    np.testing.assert_allclose(maps["two"][0], maps["single"][0], rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(maps["two"][1], maps["single"][1])
 
     # The chunks went from host A to host B over the veth, by unicast only.
     a_to_b, b_to_a = f"{hosts.a.address}->{hosts.b.address}", f"{hosts.b.address}->{hosts.a.address}"

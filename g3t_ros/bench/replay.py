@@ -192,9 +192,9 @@ def measure_transport(stride: int, messages: int) -> dict:
 
 
 def measure(args: argparse.Namespace) -> dict:
-    from g3t_ros.ros.replay import use_replay_dds_profile
+    from g3t_ros.ros.dds_profile import use_default_profile
 
-    use_replay_dds_profile()  # the DDS settings of the replay, for both figures (before rclpy.init)
+    use_default_profile()  # the DDS settings of the replay, for both figures (before rclpy.init)
     figures = {"transport_stride": args.transport_stride}
     figures.update(measure_transport(args.transport_stride, args.messages))
     if args.transport_only:

@@ -33,7 +33,8 @@ from collections import deque
 
 from rclpy.node import Node
 
-from g3t_ros.ros.runtime import CountingWarner, next_work_item, steady_clock
+from g3t_ros.counting import CountingWarner
+from g3t_ros.ros.runtime import next_work_item, steady_clock
 
 STATUS_TOPIC = "/g3t/mapper/status"
 

@@ -7,12 +7,16 @@ image at stamp t is released once nothing better can still arrive for it:
   nearest depth within ``depth_tol_ns`` is taken, or none;
 * accelerometer: the newest sample stamp is >= t + ``imu_half_window_ns``; the window
   [t - w, t + w] is averaged (``g3t_ros.io.association.accel_window``);
-* or it has waited ``timeout_s`` (wall clock) for either, and goes with what is there.
+* or the stream it waits for has gone quiet: nothing arrived on it for ``timeout_s`` (wall
+  clock) since the image did.  A stream that keeps delivering, however late its stamps (a slow
+  but complete replay), is waited for: its stamps decide, the wall clock only gives up on
+  messages that never come.  At most ``max_pending_s`` of colour stamps wait (a stream lagging
+  further is released as is, counted as ``pairing_overflow``).
 
 Images are released in stamp order.  A depth image that no colour image within the tolerance
 claimed is reported as ``depth_unmatched`` once it can no longer be claimed; images released
-without depth / accelerometer data, or by the timeout, are reported too.  ``report(key, text)``
-receives each event (default: count it in ``counters``).
+without depth / accelerometer data, or because a stream went quiet, are reported too.
+``report(key, text)`` receives each event (default: count it in ``counters``).
 Payloads are opaque (the node stores undecoded messages and decodes only what it uses).
 """
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 from g3t_ros.io.association import accel_window
 
 _KEEP_NS = 2_000_000_000  # depth / accelerometer history kept beyond what pending images need
+MAX_PENDING_S = 10.0  # default bound on the colour stamps waiting for a lagging stream
 
 
 @dataclass
@@ -36,7 +41,7 @@ class Paired:
     depth: Any | None  # the depth payload, or None
     accel: np.ndarray | None  # (3,) window mean, accelerometer axes
     accel_samples: np.ndarray | None  # (M, 3)
-    timed_out: bool  # released by the timeout rather than by later stamps
+    timed_out: bool  # released because a stream it waited for went quiet
 
 
 @dataclass
@@ -49,18 +54,20 @@ class _Depth:
 class FramePairer:
     def __init__(self, depth_tol_ns: int, imu_half_window_ns: int, timeout_s: float, use_depth: bool = True,
                  use_imu: bool = True, clock: Callable[[], float] = time.monotonic,
-                 report: Callable[[str, str], object] | None = None):
+                 report: Callable[[str, str], object] | None = None, max_pending_s: float = MAX_PENDING_S):
         self.depth_tol_ns = int(depth_tol_ns)
         self.imu_half_window_ns = int(imu_half_window_ns)
         self.timeout_s = float(timeout_s)
+        self.max_pending_ns = int(max_pending_s * 1e9)
         self.use_depth, self.use_imu = use_depth, use_imu
         self._clock = clock
         self._pending: deque[tuple[int, Any, float]] = deque()  # (stamp, payload, arrival time)
         self._depths: deque[_Depth] = deque()
         self._accel_stamps: deque[int] = deque()
         self._accel_values: deque[np.ndarray] = deque()
+        self._depth_arrived = self._accel_arrived = -float("inf")  # wall time of each stream's newest message
         self.counters = {"depth_unmatched": 0, "images_without_depth": 0, "images_without_imu": 0,
-                         "pairing_timeouts": 0}
+                         "pairing_timeouts": 0, "pairing_overflow": 0}
         self._report = report or self._count
 
     def _count(self, key: str, text: str) -> None:
@@ -76,10 +83,12 @@ class FramePairer:
 
     def add_depth(self, stamp_ns: int, payload: Any) -> None:
         self._depths.append(_Depth(int(stamp_ns), payload))
+        self._depth_arrived = self._clock()
 
     def add_accel(self, stamp_ns: int, accel: np.ndarray) -> None:
         self._accel_stamps.append(int(stamp_ns))
         self._accel_values.append(np.asarray(accel, dtype=np.float64))
+        self._accel_arrived = self._clock()
 
     def release(self, flush: bool = False) -> list[Paired]:
         """Images that are ready, in stamp order (``flush``: all pending ones, e.g. at shutdown)."""
@@ -87,13 +96,23 @@ class FramePairer:
         now = self._clock()
         while self._pending:
             stamp, payload, arrived = self._pending[0]
-            timed_out = now - arrived >= self.timeout_s
-            if not (flush or timed_out or (self._depth_settled(stamp) and self._imu_settled(stamp))):
+            depth_ready = self._depth_settled(stamp) or self._quiet(self._depth_arrived, arrived, now)
+            imu_ready = self._imu_settled(stamp) or self._quiet(self._accel_arrived, arrived, now)
+            overflow = self._pending[-1][0] - stamp > self.max_pending_ns
+            if not (flush or overflow or (depth_ready and imu_ready)):
                 break
             self._pending.popleft()
-            out.append(self._pair(stamp, payload, timed_out and not flush))
+            timed_out = not flush and not overflow and not (self._depth_settled(stamp) and self._imu_settled(stamp))
+            if overflow and not flush:
+                self._report("pairing_overflow", f"image at {stamp} ns waited for {self.max_pending_ns / 1e9:g} s "
+                                                 "of colour stamps: a depth / IMU stream lags further; used as is")
+            out.append(self._pair(stamp, payload, timed_out))
         self._prune()
         return out
+
+    def _quiet(self, stream_arrived: float, image_arrived: float, now: float) -> bool:
+        """Nothing arrived on a stream for ``timeout_s`` since the image did: it is not coming."""
+        return now - max(stream_arrived, image_arrived) >= self.timeout_s
 
     def _depth_settled(self, stamp: int) -> bool:
         return not self.use_depth or (bool(self._depths) and self._depths[-1].stamp_ns >= stamp)
@@ -103,7 +122,8 @@ class FramePairer:
 
     def _pair(self, stamp: int, payload: Any, timed_out: bool) -> Paired:
         if timed_out:
-            self._report("pairing_timeouts", f"image at {stamp} ns waited {self.timeout_s} s for depth / IMU: used as is")
+            self._report("pairing_timeouts", f"image at {stamp} ns: its depth / IMU stream was quiet for "
+                                             f"{self.timeout_s} s; used as is")
         depth = None
         near = [d for d in self._depths if abs(d.stamp_ns - stamp) <= self.depth_tol_ns]
         for d in near:

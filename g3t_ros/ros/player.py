@@ -1,21 +1,28 @@
-"""A bag player: publishes a ROS 1 or ROS 2 bag's messages over DDS with their recorded stamps.
+"""A bag player: publishes a ROS 1 or ROS 2 bag's messages over DDS with their recorded stamps;
+``g3t play`` (and ``python -m g3t_ros.ros.player``), a stand-in for ``ros2 bag play``.
 
+What is played is a ``BagSelection`` (topics, start offset, duration; bz2/lz4 chunks of ROS 1
+bags decompressed ahead on all cores); ``loop`` plays it again from its start until stopped.
 Raw messages are forwarded without deserialising: ROS 2 bags hold CDR already; ROS 1 messages
 are converted byte-wise to CDR with the rosbags ROS 2 typestore (``ros1_to_cdr``, which drops
 the ROS 1 header ``seq``).  Topics whose type has no installed Python message package (e.g.
-ROS 1 ``tf/tfMessage``) are skipped and reported.  ``/clock`` (rosgraph_msgs/Clock) carries the
-bag time, so nodes with ``use_sim_time`` follow the bag.
+ROS 1 ``tf/tfMessage``) are skipped and reported (and are an error when asked for by name).
+``/clock`` (rosgraph_msgs/Clock, 40 Hz of bag time) carries the bag time, so nodes with
+``use_sim_time`` follow the bag; ``g3t play`` publishes it only with ``--clock``, as ros2 bag play.
 
 Pacing: ``rate`` > 0 plays at that multiple of real time; ``rate`` == 0 plays as fast as the
 inference node keeps up without dropping: before each colour image the player waits until the
 node (its ``/g3t/status``) has received every message of the paced topics (``received_keys``:
 topic -> status counter; default the colour topic) sent before the image ``max_lag`` images
-back, and holds at most ``max_queue`` keyframes in its queue.  All publishers are RELIABLE + KEEP_ALL (they serve
-reliable and best-effort subscribers alike, and never overwrite an unacknowledged sample).
+back, and holds at most ``max_queue`` keyframes in its queue.  Publishers (``qos``): ``lossless``
+(default) RELIABLE + KEEP_ALL, which serves reliable and best-effort subscribers alike and never
+overwrites an unacknowledged sample; ``reliable`` (keep last 10) and ``sensor_data`` (best effort,
+keep last 5) publish as camera drivers do.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import pathlib
@@ -26,11 +33,13 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from g3t_ros.io.bag_layout import ROS1, ROS2, TUM_TOPICS, typestore
-from g3t_ros.io.errors import BagReadError, SourceNotFoundError
+from g3t_ros.io.bag_selection import BagSelection
+from g3t_ros.io.errors import InputError
 
 # publish /clock at most every 25 ms of bag time (40 Hz, as ros2 bag play): every clock message
 # costs each use_sim_time node an executor cycle
 CLOCK_PERIOD_NS = 25_000_000
+PUBLISHER_QOS = {"lossless": 1, "reliable": 10, "sensor_data": 5}  # name -> history depth (keep-last ones)
 STALE_STATUS_S = 0.3
 
 
@@ -41,6 +50,7 @@ class PlayStats:
     bag_seconds: float = 0.0
     wall_seconds: float = 0.0
     publish_retries: int = 0  # publishes repeated because a subscriber was behind
+    passes: int = 0  # complete passes over the selection (more than 1 with loop)
     per_topic: dict[str, int] = field(default_factory=dict)  # messages published per topic
     skipped_topics: dict[str, str] = field(default_factory=dict)  # topic -> reason
 
@@ -59,47 +69,58 @@ def message_class(msgtype: str):
 
 
 class BagPlayer:
-    """Plays ``bag`` on ``node`` (which the caller spins in another thread)."""
+    """Plays ``bag`` on ``node`` (which the caller spins in another thread).
 
-    def __init__(self, node, bag: str | pathlib.Path, *, rate: float = 1.0, image_topic: str = TUM_TOPICS.rgb,
-                 status_topic: str = "/g3t/status", publish_clock: bool = True, max_lag: int = 15,
-                 max_queue: int = 8, received_keys: dict[str, str] | None = None):
-        from rosbags.highlevel import AnyReader
+    bag: a bag path (played whole) or a ``BagSelection``; the player closes it after ``play``.
+    loop: play the selection again and again until ``play``'s ``stop`` is set or rclpy shuts down
+    (Ctrl-C)."""
+
+    def __init__(self, node, bag: str | pathlib.Path | BagSelection, *, rate: float = 1.0,
+                 image_topic: str = TUM_TOPICS.rgb, status_topic: str = "/g3t/status", publish_clock: bool = True,
+                 max_lag: int = 15, max_queue: int = 8, received_keys: dict[str, str] | None = None,
+                 loop: bool = False, qos: str = "lossless"):
+        if float(rate) < 0:
+            raise ValueError(f"rate must be >= 0 (0 = as fast as the pipeline keeps up), got {rate}")
+        self.selection = bag if isinstance(bag, BagSelection) else BagSelection(bag)
+        try:
+            self._setup(node, float(rate), image_topic, status_topic, publish_clock, max_lag, max_queue,
+                        received_keys, loop, qos)
+        except BaseException:
+            self.selection.close()
+            raise
+
+    def _setup(self, node, rate, image_topic, status_topic, publish_clock, max_lag, max_queue, received_keys, loop,
+               qos):
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import String
 
-        from g3t_ros.io.bags import _describe, _read_errors
         from g3t_ros.ros.runtime import input_qos, publisher_events, reliable_qos, subscription_events
 
-        self.node, self.path, self.rate = node, pathlib.Path(bag), float(rate)
-        if self.rate < 0:
-            raise ValueError(f"rate must be >= 0 (0 = as fast as the pipeline keeps up), got {rate}")
+        self.node, self.path, self.rate, self.loop = node, self.selection.path, rate, loop
         self.image_topic, self.max_lag, self.max_queue = image_topic, max_lag, max_queue
-        if not self.path.exists():
-            raise SourceNotFoundError(f"bag not found: {self.path}")
-        self._errors, self._describe = _read_errors(), _describe
-        self._fmt = ROS1 if self.path.suffix == ".bag" else ROS2
-        try:
-            self._reader = AnyReader([self.path], default_typestore=typestore(self._fmt))
-            self._reader.open()
-        except self._errors as err:
-            raise BagReadError(f"{self.path}: not a readable ROS 1 or ROS 2 bag ({_describe(err)})") from None
+        self._fmt = self.selection.fmt
         self._ros2_store = typestore(ROS2)
-        # RELIABLE + KEEP_ALL: a keep-last writer would overwrite samples a slow subscriber has not
-        # acknowledged yet; this one waits instead (see _publish).
-        lossless = input_qos("lossless", 1)
+        if qos not in PUBLISHER_QOS:
+            raise ValueError(f"qos must be one of {', '.join(PUBLISHER_QOS)}, got {qos!r}")
+        # lossless = RELIABLE + KEEP_ALL: a keep-last writer would overwrite samples a slow subscriber
+        # has not acknowledged yet; this one waits instead (see _publish).  reliable / sensor_data:
+        # keep-last writers as camera drivers use them.
+        topic_qos = input_qos(qos, PUBLISHER_QOS[qos])
         self.stats = PlayStats()
-        self.current_ns = int(self._reader.start_time)  # bag time of the latest published message
+        self.current_ns = self.selection.start_ns  # bag time of the latest published message
         self._publishers = {}
         events = publisher_events()  # none: the subscribers report a QoS mismatch
-        for conn in self._reader.connections:
+        for conn in self.selection.connections:
             if conn.topic in self._publishers or conn.topic in self.stats.skipped_topics:
                 continue
             cls = message_class(conn.msgtype)
             if cls is None or conn.msgtype not in self._ros2_store.fielddefs:
                 self.stats.skipped_topics[conn.topic] = f"type {conn.msgtype} has no ROS 2 Python message installed"
                 continue
-            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic, lossless, event_callbacks=events)
+            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic, topic_qos, event_callbacks=events)
+        asked = [t for t in self.selection.requested_topics or () if t in self.stats.skipped_topics]
+        if asked:
+            raise ValueError(f"cannot play {asked[0]}: {self.stats.skipped_topics[asked[0]]}")
         self._clock_pub = (node.create_publisher(Clock, "/clock", reliable_qos(10), event_callbacks=events)
                            if publish_clock else None)
         self._status: dict = {}
@@ -115,13 +136,14 @@ class BagPlayer:
 
     @property
     def duration_s(self) -> float:
-        return (self._reader.end_time - self._reader.start_time) * 1e-9
+        """Seconds of bag one pass plays."""
+        return self.selection.seconds
 
     def message_count(self, topic: str) -> int:
-        """Messages the bag holds on ``topic`` (0 when it is not played)."""
+        """Messages the whole bag holds on ``topic`` (0 when it is not played)."""
         if topic not in self._publishers:
             return 0
-        return sum(c.msgcount for c in self._reader.connections if c.topic == topic)
+        return sum(c.msgcount for c in self.selection.connections if c.topic == topic)
 
     @property
     def topics(self) -> list[str]:
@@ -174,26 +196,52 @@ class BagPlayer:
                 publisher.publish(data)
                 return
             except RCLError:
+                if not self.node.context.ok():  # rclpy shut down (SIGINT / SIGTERM): the pass stops
+                    return
                 self.stats.publish_retries += 1
                 if time.monotonic() > deadline:
                     raise TimeoutError(f"{publisher.topic_name}: subscribers took no message for {timeout_s:.0f} s")
                 time.sleep(0.01)
 
     def play(self, progress=None, stop: threading.Event | None = None) -> PlayStats:
-        """Publish every message in bag order; ``progress(stats, bag_ns)`` is called about once a second."""
+        """Publish the selection in bag order (again with ``loop``, each pass paced from its own
+        start); ``progress(stats, bag_ns)`` is called about once a second."""
+        started, played_ns = time.monotonic(), 0  # played_ns: bag time of the completed passes
+        self._last_progress = started
+        try:
+            while True:
+                span_ns = self._play_pass(progress, stop, started, played_ns)
+                if span_ns is None:  # stopped, or nothing to play
+                    break
+                self.stats.passes += 1
+                played_ns += span_ns
+                if not self.loop:
+                    break
+        finally:
+            self.selection.close()
+        self.stats.wall_seconds = time.monotonic() - started
+        return self.stats
+
+    def wait_for_acks(self, timeout_s: float = 10.0) -> bool:
+        """After playing: wait (up to ``timeout_s`` per topic) until every subscriber has
+        acknowledged every message, so that none is lost when this process exits at once."""
+        from rclpy.duration import Duration
+
+        return all([p.wait_for_all_acked(Duration(seconds=timeout_s)) for p in self._publishers.values()])
+
+    def _play_pass(self, progress, stop, started: float, played_ns: int) -> int | None:
+        """One pass; returns the bag time it spanned (ns), None when stopped or empty."""
         from builtin_interfaces.msg import Time
         from rosgraph_msgs.msg import Clock
 
-        conns = [c for c in self._reader.connections if c.topic in self._publishers]
-        start_wall = time.monotonic()
-        first_ns, last_clock, last_progress = None, None, start_wall
-        try:
-            for conn, bag_ns, raw in self._reader.messages(connections=conns):
-                if stop is not None and stop.is_set():
-                    break
+        pass_wall, first_ns, last_clock = time.monotonic(), None, None
+        with contextlib.closing(self.selection.messages(topics=self._publishers)) as messages:
+            for conn, bag_ns, raw in messages:
+                if (stop is not None and stop.is_set()) or not self.node.context.ok():
+                    return None
                 first_ns = bag_ns if first_ns is None else first_ns
                 if self.rate > 0:
-                    delay = start_wall + (bag_ns - first_ns) * 1e-9 / self.rate - time.monotonic()
+                    delay = pass_wall + (bag_ns - first_ns) * 1e-9 / self.rate - time.monotonic()
                     if delay > 0:
                         time.sleep(delay)
                 elif conn.topic == self.image_topic:
@@ -209,58 +257,106 @@ class BagPlayer:
                 self.stats.messages += 1
                 self.stats.per_topic[conn.topic] = self.stats.per_topic.get(conn.topic, 0) + 1
                 self.stats.images += conn.topic == self.image_topic
-                self.stats.bag_seconds = (bag_ns - first_ns) * 1e-9
-                self.stats.wall_seconds = time.monotonic() - start_wall
-                if progress is not None and time.monotonic() - last_progress >= 1.0:
-                    last_progress = time.monotonic()
+                self.stats.bag_seconds = (played_ns + bag_ns - first_ns) * 1e-9
+                self.stats.wall_seconds = time.monotonic() - started
+                if progress is not None and time.monotonic() - self._last_progress >= 1.0:
+                    self._last_progress = time.monotonic()
                     progress(self.stats, bag_ns)
-        except self._errors as err:
-            raise BagReadError(f"{self.path}: bag unreadable after {self.stats.messages} messages "
-                               f"({self._describe(err)})") from None
-        finally:
-            self._reader.close()
-        self.stats.wall_seconds = time.monotonic() - start_wall
-        return self.stats
+        return None if first_ns is None else self.current_ns - first_ns
+
+
+def _bounded(minimum: float, inclusive: bool):
+    """argparse type: a float >= (or >) ``minimum``."""
+    def parse(text: str) -> float:
+        value = float(text)
+        if not (value >= minimum if inclusive else value > minimum):
+            raise argparse.ArgumentTypeError(f"must be {'>=' if inclusive else '>'} {minimum:g}, got {text}")
+        return value
+    return parse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=pathlib.Path, help="ROS 1 .bag file or ROS 2 bag folder / .mcap / .db3")
-    parser.add_argument("--rate", type=float, default=1.0,
-                        help="multiple of real time (default 1); 0 = as fast as the inference node keeps up")
-    parser.add_argument("--no-clock", action="store_true", help="do not publish /clock")
+    parser.add_argument("--rate", type=_bounded(0, True), default=1.0,
+                        help="multiple of real time (default 1); 0 = as fast as the inference node keeps up "
+                             "(its /g3t/status; without one, as fast as the subscribers take the messages)")
+    parser.add_argument("--start", type=_bounded(0, True), default=0.0, metavar="S",
+                        help="begin S seconds after the bag's first message (default 0)")
+    parser.add_argument("--duration", type=_bounded(0, False), default=None, metavar="D",
+                        help="play D seconds of bag from --start (default: to the end)")
+    parser.add_argument("--loop", action="store_true", help="play again from --start after each pass, until Ctrl-C")
+    parser.add_argument("--topics", nargs="+", metavar="TOPIC", help="play only these topics (default: all)")
+    parser.add_argument("--clock", action="store_true",
+                        help="publish /clock (bag time, 40 Hz) for nodes with use_sim_time (default off, as ros2 bag play)")
+    parser.add_argument("--wait-for", nargs="+", default=[], metavar="TOPIC",
+                        help="before playing, wait (up to 30 s) until each of these topics has a subscriber "
+                             "(with --rate 0 also for the inference node's /g3t/status)")
+    parser.add_argument("--qos", choices=tuple(PUBLISHER_QOS), default="lossless",
+                        help="publishers: lossless (reliable, keep all: every message reaches a reliable "
+                             "subscriber; default), reliable (keep last 10, as rclcpp's default) or sensor_data "
+                             "(best effort, keep last 5, as most camera drivers)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="threads decompressing bz2/lz4 chunks ahead (default: the usable cores; 0 = none)")
+    parser.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",
+                        help="the rest goes to the player node as ROS arguments (e.g. -r /imu:=/my/imu)")
 
 
-def main(argv=None) -> int:
-    """``python -m g3t_ros.ros.player BAG [--rate R]``: play a bag (a minimal ``ros2 bag play``)."""
+def run(args: argparse.Namespace) -> int:
+    """``g3t play BAG [options]``: see ``add_arguments``; bad input is one line and exit code 2."""
     import rclpy
 
-    from g3t_ros.allocator import keep_freed_memory
+    from g3t_ros.ros.dds_profile import use_default_profile
     from g3t_ros.ros.runtime import BackgroundSpinner
 
-    parser = argparse.ArgumentParser(prog="g3t_ros player", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    args, ros_args = parser.parse_known_args(argv)
-    keep_freed_memory()
-    rclpy.init(args=ros_args)
+    try:  # the bag and the selection are checked before DDS starts
+        selection = BagSelection(args.bag, topics=args.topics, start_s=args.start, duration_s=args.duration,
+                                 workers=args.workers)
+    except (InputError, ValueError) as exc:
+        print(f"g3t play: error: {exc}", file=sys.stderr)
+        return 2
+    use_default_profile()
+    rclpy.init(args=["--ros-args", *args.ros_args] if args.ros_args else None)
     node = rclpy.create_node("g3t_player")
     spinner = BackgroundSpinner(node)
     try:
-        player = BagPlayer(node, args.bag, rate=args.rate, publish_clock=not args.no_clock)
+        player = BagPlayer(node, selection, rate=args.rate, publish_clock=args.clock, loop=args.loop, qos=args.qos)
         for topic, reason in player.stats.skipped_topics.items():
             print(f"skipping {topic}: {reason}", file=sys.stderr)
-        stats = player.play(progress=lambda s, _: print(f"{s.messages} messages, {s.bag_seconds:.1f} s of bag",
-                                                        file=sys.stderr))
-        print(f"played {stats.messages} messages ({stats.bag_seconds:.1f} s) in {stats.wall_seconds:.1f} s")
+        if args.wait_for:
+            unplayed = [t for t in args.wait_for if t not in player.topics]
+            if unplayed:
+                raise ValueError(f"--wait-for {unplayed[0]}: not a played topic ({', '.join(player.topics)})")
+            player.wait_for_subscribers(args.wait_for)
+        try:
+            player.play(progress=lambda s, _: print(f"{s.messages} messages, {s.bag_seconds:.1f} s of bag",
+                                                    file=sys.stderr))
+            if node.context.ok() and not player.wait_for_acks():  # (not after a shutdown by signal)
+                print("g3t play: warning: a subscriber had not taken every message after 10 s", file=sys.stderr)
+        finally:  # also after Ctrl-C
+            s = player.stats
+            print(f"played {s.messages} messages ({s.bag_seconds:.1f} s of bag, {s.passes} pass{'es' * (s.passes != 1)}) "
+                  f"in {s.wall_seconds:.1f} s: {s.realtime_factor:.2f}x real time", flush=True)
         return 0
-    except (BagReadError, SourceNotFoundError, ValueError, TimeoutError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
+    except (InputError, ValueError, TimeoutError) as exc:
+        print(f"g3t play: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 0
     finally:
+        selection.close()
         spinner.close()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    """``python -m g3t_ros.ros.player``: the same as ``g3t play``."""
+    from g3t_ros.allocator import keep_freed_memory
+
+    parser = argparse.ArgumentParser(prog="python -m g3t_ros.ros.player", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    keep_freed_memory()
+    return run(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -85,16 +85,22 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
     300 messages/s and as much when idle.  Heavy work runs on the nodes' worker threads, blocking service work
     through ``ServiceOffload``, so that the executor only takes messages.
 
+    The process uses g3t_ros's Fast DDS profile unless the user has their own
+    (``g3t_ros.ros.dds_profile``).
+
     ``make_node()`` may raise ``g3t_ros.ros.params.ParameterError``, ValueError or BackendError
     (e.g. a bad checkpoint) for a bad configuration: it is printed as one line and the exit code is 2."""
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     from g3t_ros.allocator import keep_freed_memory
     from g3t_ros.backends.base import BackendError
+    from g3t_ros.ros.dds_profile import use_default_profile
     from g3t_ros.ros.params import ParameterError
 
     keep_freed_memory()
+    use_default_profile()
     rclpy.init(args=with_default_remaps(argv, remaps or {}))
     node = None
     try:
@@ -109,6 +115,10 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except RCLError:
+            if rclpy.ok():
+                raise
+            # SIGINT shut the context down while a callback was publishing: a clean stop
         return 0
     finally:
         if node is not None:
@@ -195,25 +205,6 @@ class ServiceOffload:
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-class CountingWarner:
-    """Counts skipped / dropped input per kind and logs it: the first time, then at most once per
-    ``period_s`` per kind (with the running count), so a flood of one problem hides no other."""
-
-    def __init__(self, logger, counters: dict, period_s: float = 5.0):
-        import time
-
-        self._logger, self.counters, self._period_s, self._clock = logger, counters, period_s, time.monotonic
-        self._last: dict[str, float] = {}
-
-    def __call__(self, key: str, text: str) -> int:
-        self.counters[key] = self.counters.get(key, 0) + 1
-        now = self._clock()
-        if now - self._last.get(key, -self._period_s) >= self._period_s:
-            self._last[key] = now
-            self._logger.warning(f"{text} [{key}: {self.counters[key]} so far]")
-        return self.counters[key]
 
 
 def steady_clock():
