@@ -14,8 +14,15 @@ inference_node:
     chunk_size: 25
     # Keyframes shared by consecutive chunks (used to align them).
     overlap: 7
-    # Use every k-th image as a keyframe; the others are not decoded.
-    keyframe_every: 5
+    # Use every k-th image as a keyframe (0: one whenever keyframe_interval_s of stamps passed); the others
+    # are not decoded.
+    keyframe_every: 0
+    # With keyframe_every 0: seconds of image stamps between keyframes (every 5th image at 30 Hz, every 2nd
+    # at 10 Hz).
+    keyframe_interval_s: 0.15
+    # A sequential chunk with fewer than ceil(this x chunk_size) keyframes left (keyframes without depth /
+    # intrinsics, or that the backend cannot track, are left out) is skipped and counted.
+    min_chunk_fraction: 0.3
     # Detect loops and predict loop chunks.
     loops: true
     # Keyframes taken around each end of a detected loop.
@@ -35,19 +42,24 @@ inference_node:
     # oldest unread sample is overwritten when the node falls behind) or lossless (reliable + keep all: a
     # reliable publisher such as the bag player waits for the node).
     input_qos: "sensor_data"
-    # History depth of the sensor_data / reliable input subscriptions (IMU: at least 50).
+    # History depth of the sensor_data / reliable input subscriptions (IMU: at least 500, 1 s at 500 Hz).
     input_qos_depth: 10
     # Largest |depth stamp - image stamp| for a depth image to pair with a colour image.
     depth_tolerance_s: 0.02
     # Accelerometer samples within +- this window of the image stamp are averaged.
     imu_window_s: 0.05
-    # Wall-clock seconds an image waits for its depth / IMU before it is used without them (counted).
+    # An image waits for its depth / IMU as long as those streams deliver (their stamps decide); once a
+    # stream has been quiet for this many wall-clock seconds, the image is used without it (counted).
     pairing_timeout_s: 0.5
     # `~/flush` first waits until no input arrived for this many seconds (at most pairing_timeout_s), so
     # that messages still in flight complete the pending images; 0 = flush at once (a caller that knows
     # every message arrived, as `g3t replay` does).
     flush_quiet_s: 0.3
-    # Colour camera [fx, fy, cx, cy] in pixels; all zeros = take K from `camera_info`.
+    # Camera preset (freiburg1, freiburg2, freiburg3, g3t_synth) or the path of a camera.yaml: its intrinsics
+    # (unless `intrinsics` is set), lens distortion, accelerometer mounting and rolling shutter for the backend
+    # (unless backend_params sets them). Empty: K and distortion from `camera_info`.
+    camera: ""
+    # Colour camera [fx, fy, cx, cy] in pixels (pinhole); all zeros = from `camera` or `camera_info`.
     intrinsics: [0.0, 0.0, 0.0, 0.0]
     # Skip (and count) images while no intrinsics are known.
     require_intrinsics: true

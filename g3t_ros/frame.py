@@ -23,6 +23,8 @@ class Frame:
     accel_samples: (M, 3) float64 the raw samples of that window (same axes), for backends that
                 filter themselves; None if absent.
     K:          (3, 3) float64 pinhole intrinsics at the resolution of ``rgb``; None if unknown.
+    distortion: (5,) float64 lens distortion of ``rgb`` (OpenCV plumb-bob k1, k2, p1, p2, k3; the
+                depth is registered to the distorted image); None when the images are pinhole.
     T_world_cam_gt: (4, 4) float64 ground-truth camera-to-world pose (optical centre), if known.
     """
 
@@ -32,6 +34,7 @@ class Frame:
     accel: np.ndarray | None = None
     accel_samples: np.ndarray | None = None
     K: np.ndarray | None = None
+    distortion: np.ndarray | None = None
     T_world_cam_gt: np.ndarray | None = None
 
     @property

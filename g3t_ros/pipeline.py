@@ -11,6 +11,7 @@ beyond the predictions (a loop chunk is just a chunk sharing frames with two old
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -18,9 +19,10 @@ import numpy as np
 
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.chunk import ChunkKind, ChunkPrediction, ChunkValidationError
+from g3t_ros.counting import CountingWarner
 from g3t_ros.frame import Frame
 from g3t_ros.mapping.chunker import Chunker
-from g3t_ros.mapping.keyframes import KeyframeArchive, KeyframeSelector
+from g3t_ros.mapping.keyframes import KEYFRAME_INTERVAL_S, KeyframeArchive, KeyframeSelector
 from g3t_ros.mapping.loops import LoopConfig, LoopDetector
 
 log = logging.getLogger(__name__)
@@ -28,14 +30,19 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class PipelineConfig:
-    """chunk_size / overlap in keyframes; a keyframe every ``keyframe_every`` frames;
+    """chunk_size / overlap in keyframes; a keyframe whenever ``keyframe_interval_s`` of stamps
+    passed (``keyframe_every`` 0) or every ``keyframe_every``-th frame;
+    ``min_chunk_fraction``: a sequential chunk of which fewer than ceil(fraction x chunk_size)
+    keyframes are left (after the backend left out those it cannot track) is skipped and counted;
     ``loop_chunk_size`` keyframes around each loop end (the paper's 3); ``archive_max_mb``:
     memory budget of the compressed keyframe archive loop chunks are built from (over it, old
     keyframes are thinned evenly, see ``KeyframeArchive``; 0 = keep every keyframe)."""
 
     chunk_size: int = 25
     overlap: int = 7
-    keyframe_every: int = 5
+    keyframe_every: int = 0
+    keyframe_interval_s: float = KEYFRAME_INTERVAL_S
+    min_chunk_fraction: float = 0.3
     loops: bool = True
     loop_chunk_size: int = 3
     archive_max_mb: float = 256.0
@@ -82,7 +89,10 @@ class InferencePipeline:
         cfg = self.config
         if cfg.loop_chunk_size < 1:
             raise ValueError(f"loop_chunk_size must be >= 1, got {cfg.loop_chunk_size}")
-        self._keyframes = KeyframeSelector(cfg.keyframe_every)
+        if not 0 <= cfg.min_chunk_fraction <= 1:
+            raise ValueError(f"min_chunk_fraction must be in [0, 1], got {cfg.min_chunk_fraction}")
+        self.min_chunk_keyframes = max(1, math.ceil(cfg.min_chunk_fraction * cfg.chunk_size))
+        self._keyframes = KeyframeSelector(cfg.keyframe_every, cfg.keyframe_interval_s)
         self._chunker: Chunker[_Keyframe] = Chunker(cfg.chunk_size, cfg.overlap)
         if cfg.archive_max_mb < 0:
             raise ValueError(f"archive_max_mb must be >= 0, got {cfg.archive_max_mb}")
@@ -93,9 +103,11 @@ class InferencePipeline:
         self._num_keyframes = 0
         self._loop_checked = -1
         self._T_odom_cam: dict[int, np.ndarray] = {}
-        self.counters = {"frames_in": 0, "frames_invalid": 0, "keyframes": 0, "chunks": 0,
-                         "loop_chunks": 0, "chunk_cuts": 0, "backend_failures": 0,
+        self.counters = {"frames_in": 0, "frames_invalid": 0, "keyframes": 0, "keyframes_without_depth": 0,
+                         "keyframes_without_intrinsics": 0, "keyframes_without_imu": 0, "chunks": 0,
+                         "chunks_too_few_keyframes": 0, "loop_chunks": 0, "chunk_cuts": 0, "backend_failures": 0,
                          "loop_failures": 0, "loops_unverified": 0}
+        self._skip = CountingWarner(log, self.counters)
         self.last_chunk_seconds = float("nan")  # wall time of the newest successful backend call
         self.max_chunk_seconds = 0.0
 
@@ -117,15 +129,20 @@ class InferencePipeline:
     def push(self, frame: Frame) -> list[ChunkPrediction]:
         """Add one frame; return the chunks it completed (a sequential one, then any loop chunks).
 
-        Invalid frames and non-increasing stamps are logged, counted and skipped."""
+        Invalid frames, non-increasing stamps and keyframes lacking an input the backend needs
+        (``Backend.missing_input``) are logged, counted and left out; they cost no chunk."""
         self.counters["frames_in"] += 1
         try:
             check_frame(frame)
         except InvalidFrameError as err:
-            self.counters["frames_invalid"] += 1
-            log.warning("frame %d ns skipped: %s", frame.stamp_ns, err)
+            self._skip("frames_invalid", f"frame {frame.stamp_ns} ns skipped: {err}")
             return []
         if not self._keyframes.accept(frame):
+            return []
+        missing = self.backend.missing_input(frame)
+        if missing is not None:
+            self._skip(f"keyframes_without_{missing}", f"keyframe {frame.stamp_ns} ns has no {missing}: left out "
+                                                       f"of its chunk ({self.backend.name} backend needs it)")
             return []
         keyframe = self._register(frame)
         try:
@@ -174,7 +191,6 @@ class InferencePipeline:
         pred = self._predict([k.frame for k in keyframes], "sequential")
         if pred is None:
             return []
-        self.counters["chunks"] += 1
         predicted = set(pred.stamps.tolist())  # a backend may leave untrackable frames out
         covered = [k for k in keyframes if k.frame.stamp_ns in predicted]
         cut_at = pred.info.get("cut_at")
@@ -185,8 +201,15 @@ class InferencePipeline:
             log.warning("chunk %d cut at frame %d of %d (tracking lost); the next chunk starts there",
                         pred.chunk_id, cut_at, len(keyframes))
             self._chunker.restart([covered[-1]] + keyframes[cut_at:])
-        self._update_odometry(covered, pred)
-        out = [pred] + self._run_loops(covered[-1].index)
+        out = []
+        if pred.num_frames < self.min_chunk_keyframes:
+            self._skip("chunks_too_few_keyframes", f"chunk {pred.chunk_id} skipped: {pred.num_frames} of its "
+                                                   f"{len(keyframes)} keyframes tracked, fewer than "
+                                                   f"{self.min_chunk_keyframes} (min_chunk_fraction)")
+        else:
+            self.counters["chunks"] += 1
+            self._update_odometry(covered, pred)
+            out = [pred] + self._run_loops(covered[-1].index)
         if cut_at is not None and final:
             tail = self._chunker.flush()
             out += self._run_sequential(tail, final=True) if tail else []

@@ -15,7 +15,7 @@ from g3t_ros.io.bag_writer import TumBagWriter
 from g3t_ros.io.bags import BagSource, read_bag
 from g3t_ros.io.convert import convert_tum_folder
 from g3t_ros.io.errors import BagReadError, BagWriteError, MissingTopicsError, UnsupportedEncodingError
-from g3t_ros.io.intrinsics import ROS_DEFAULT_K, TUM_INTRINSICS
+from g3t_ros.io.cameras import ROS_DEFAULT_K, TUM_INTRINSICS
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.tum_folder import read_tum_folder
 

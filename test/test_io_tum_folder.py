@@ -1,6 +1,7 @@
 """TUM folders: a hand-made folder with exact answers, the real freiburg1_rpy excerpt, bad input."""
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
 
@@ -8,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
+from g3t_ros.io.cameras import CAMERAS, TUM_INTRINSICS, camera_named, camera_of_source, resolve_intrinsics
 from g3t_ros.io.errors import SourceNotFoundError, TumFormatError
-from g3t_ros.io.intrinsics import TUM_INTRINSICS, resolve_intrinsics, tum_intrinsics_for
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.tum_folder import TumFolder, read_tum_folder
 
@@ -120,27 +121,49 @@ def test_missing_or_empty_folder_raises_typed_errors(tmp_path):
         read_tum_folder(folder)
 
 
-def test_intrinsics_presets_by_name():
-    assert tum_intrinsics_for("rgbd_dataset_freiburg2_pioneer_slam3")[0, 0] == 520.9
-    assert tum_intrinsics_for("/data/fr3_office.bag")[1, 1] == 539.2
-    assert tum_intrinsics_for("/x/freiburg3/rgbd_dataset_freiburg1_rpy")[0, 2] == 318.6  # last match wins
-    with pytest.raises(ValueError, match="unknown intrinsics preset"):
+def test_camera_presets_by_name():
+    assert camera_named("rgbd_dataset_freiburg2_pioneer_slam3").K[0, 0] == 520.9
+    assert camera_named("/data/fr3_office.bag").K[1, 1] == 539.2
+    assert camera_named("/x/freiburg3/rgbd_dataset_freiburg1_rpy").K[0, 2] == 318.6  # last match wins
+    assert camera_named("/tmp/g3t_synth_fr1.bag").name == "g3t_synth"  # the renderer, not the Kinect
+    assert camera_named("/data/my_sequence") is None
+    fr1 = CAMERAS["freiburg1"]
+    assert fr1.rolling_shutter_s == 0.03 and len(fr1.distortion) == 5 and fr1.R_cam_imu is not None
+    assert CAMERAS["g3t_synth"].rolling_shutter_s == 0 and CAMERAS["g3t_synth"].distortion is None
+    with pytest.raises(ValueError, match="unknown camera"):
         resolve_intrinsics("kinect9", "x")
     with pytest.raises(ValueError, match="3, 3"):
         resolve_intrinsics(np.eye(4), "x")
 
 
-def test_intrinsics_default_to_freiburg1_with_a_warning(caplog):
-    with caplog.at_level(logging.WARNING, logger="g3t_ros.io.intrinsics"):
-        K = tum_intrinsics_for("/data/my_sequence")
+def test_intrinsics_default_to_freiburg1_with_a_warning(caplog, tmp_path):
+    with caplog.at_level(logging.WARNING, logger="g3t_ros.io.cameras"):
+        K = resolve_intrinsics(None, tmp_path / "my_sequence")
     np.testing.assert_array_equal(K, TUM_INTRINSICS["freiburg1"])
     assert "using freiburg1" in caplog.text
+
+
+def test_a_camera_yaml_names_the_camera_of_a_folder_and_of_a_bag_beside_it(tmp_path):
+    from g3t_ros.io.cameras import CAMERA_FILE, load_camera_file, write_camera_file
+
+    folder = tmp_path / "rgbd_dataset_freiburg1_desk"  # the file wins over the name
+    folder.mkdir()
+    camera = dataclasses.replace(CAMERAS["g3t_synth"], R_cam_imu=(0.0, 0.0, 0.1305, 0.9914))
+    write_camera_file(folder / CAMERA_FILE, camera)
+    for source in (folder, folder / "seq.bag"):
+        got = camera_of_source(source)
+        assert got.name == "g3t_synth" and got.R_cam_imu == camera.R_cam_imu and got.rolling_shutter_s == 0
+        np.testing.assert_array_equal(got.K, camera.K)
+    (folder / CAMERA_FILE).write_text("intrinsics: [1, 2, 3]\n")
+    with pytest.raises(ValueError, match="intrinsics"):
+        load_camera_file(folder / CAMERA_FILE)
 
 
 def test_real_tum_rpy_frames(tum_rpy):
     tum = TumFolder.open(tum_rpy)
     assert len(tum) == 232 and sum(tum.skipped_lines.values()) == 0
     np.testing.assert_array_equal(tum.K, TUM_INTRINSICS["freiburg1"])
+    np.testing.assert_array_equal(tum.distortion, CAMERAS["freiburg1"].distortion)
     frames = list(itertools.islice(tum.frames(), 3))
     first = frames[0]
     assert first.stamp_ns == 1305031229_528748000

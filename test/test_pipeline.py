@@ -146,6 +146,45 @@ def test_pipeline_restarts_after_a_cut_and_counts_failures():
     assert pipeline.stats["chunk_cuts"] == 1 and pipeline.stats["backend_failures"] == 1
 
 
+class DepthBackend(RecordingBackend):
+    """RecordingBackend that needs depth, as the rgbd backend does."""
+
+    def missing_input(self, frame):
+        return "depth" if frame.depth is None else None
+
+
+def test_a_keyframe_without_depth_costs_that_keyframe_not_its_chunk():
+    backend = DepthBackend()
+    pipeline = InferencePipeline(backend, PipelineConfig(chunk_size=5, overlap=2, keyframe_every=1, loops=False))
+    out = []
+    for i in range(1, 13):
+        f = frame(i)
+        if i in (3, 8):
+            f.depth = None
+        out += pipeline.push(f)
+    # 3 and 8 never reach the backend (nor its prepare); every chunk keeps its full size
+    assert [p.stamps.tolist() for p in out] == [[1, 2, 4, 5, 6], [5, 6, 7, 9, 10]]
+    assert 3 not in [s for s, _ in backend.prepared] and 8 not in [s for s, _ in backend.prepared]
+    stats = pipeline.stats
+    assert stats["keyframes_without_depth"] == 2 and stats["keyframes"] == 10 and stats["chunks"] == 2
+
+
+def test_a_chunk_with_too_few_tracked_keyframes_is_skipped_and_counted():
+    # chunk_size 10 -> at least ceil(0.3 x 10) = 3 tracked keyframes; call 0 tracks 2 of 10 (a cut)
+    backend = RecordingBackend(cut={0: 2})
+    pipeline = InferencePipeline(backend, PipelineConfig(chunk_size=10, overlap=3, keyframe_every=1, loops=False))
+    assert pipeline.min_chunk_keyframes == 3
+    out = []
+    for i in range(1, 20):
+        out += pipeline.push(frame(i))
+    out += pipeline.flush()
+    calls = [stamps for _, _, stamps in backend.calls]
+    assert calls[0] == list(range(1, 11)) and calls[1] == list(range(2, 12))  # restarted at the cut
+    assert [p.stamps[0] for p in out] == [2, 9, 16]  # chunk 0 (2 frames) skipped, the rest published
+    assert [p.chunk_id for p in out] == [1, 2, 3]  # ids stay unique
+    assert pipeline.stats["chunks_too_few_keyframes"] == 1 and pipeline.stats["chunks"] == 3
+
+
 def test_pipeline_skips_invalid_frames_with_a_count():
     pipeline = InferencePipeline(RecordingBackend(), PipelineConfig(chunk_size=3, overlap=1, keyframe_every=1, loops=False))
     bad = [Frame(1, np.zeros((H, W), np.uint8)), Frame(2, np.zeros((H, W, 3), np.float32)),

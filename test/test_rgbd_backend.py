@@ -52,23 +52,38 @@ def _gravity_errors(prediction, frames):
 
 
 def test_synthetic_chunk_matches_ground_truth(prediction, chunk_frames):
+    """Exact depth, a global shutter: dense alignment tracks to a millimetre over ~1 m of motion
+    (0.44 mm and 0.011 deg measured) and the fused gravity is within 0.3 deg (0.10 measured)."""
     p = prediction.validate()
     assert (p.chunk_id, p.kind, p.frame, p.metric) == (7, "sequential", "gravity", True)
     assert p.num_frames == 25 and "cut_at" not in p.info
+    assert p.info["dense_refined"] == 24
     T_gt, T_est = _aligned_at_first(p, chunk_frames)
-    assert ape_translation_rmse(T_gt, T_est) < 0.04  # metres, over ~1 m of motion
-    assert ape_rotation_rmse_deg(T_gt, T_est) < 0.8
-    assert _gravity_errors(p, chunk_frames).max() < 0.8  # degrees
+    assert ape_translation_rmse(T_gt, T_est) < 0.002  # metres
+    assert ape_rotation_rmse_deg(T_gt, T_est) < 0.05
+    assert _gravity_errors(p, chunk_frames).max() < 0.3  # degrees
     assert min(p.info["n_inliers"][1:]) >= 100
 
 
-def test_chunk_frame_is_first_gravity_frame_and_poses_are_yaw_only(prediction):
+def test_pnp_alone_tracks_to_centimetres(chunk_frames, seq):
+    """Without dense alignment (as for a rolling-shutter camera) the chunk is PnP-tracked."""
+    p = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER).predict(chunk_frames, 0)
+    assert p.info["dense_refined"] == 0
+    T_gt, T_est = _aligned_at_first(p, chunk_frames)
+    assert 0.002 < ape_translation_rmse(T_gt, T_est) < 0.05
+
+
+def test_chunk_frame_is_first_gravity_frame_and_gravity_agrees_with_the_poses(prediction):
+    """The chunk frame is frame 0's gravity frame; every frame's own camera-to-gravity rotation is
+    roll and pitch only, and within 0.3 deg of the tilt its pose in the chunk frame implies."""
     p = prediction
     np.testing.assert_allclose(p.T_chunk_cam[0][:3, :3], p.R_grav_cam[0], atol=1e-9)
     np.testing.assert_allclose(p.T_chunk_cam[0][:3, 3], 0.0, atol=1e-12)
     for k in range(p.num_frames):
+        up_cam = p.R_grav_cam[k].T @ [0.0, -1.0, 0.0]
+        np.testing.assert_allclose(p.R_grav_cam[k], R_grav_cam_from_up(up_cam), atol=1e-9)  # no yaw
         R_chunk_grav_k = p.T_chunk_cam[k][:3, :3] @ p.R_grav_cam[k].T  # gravity frame k -> chunk frame
-        np.testing.assert_allclose(R_chunk_grav_k, rot_y(yaw_of(R_chunk_grav_k)), atol=1e-9)
+        assert rotation_error_deg(R_chunk_grav_k[None], rot_y(yaw_of(R_chunk_grav_k))[None])[0] < 0.3
 
 
 def test_pointmaps_are_depth_in_chunk_frame(prediction, chunk_frames):

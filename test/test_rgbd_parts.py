@@ -1,5 +1,5 @@
 """Closed-form tests of the rgbd backend's parts: unprojection, confidence, gravity fusion,
-the yaw + translation refinement."""
+undistortion, dense alignment, rolling-shutter correction."""
 from __future__ import annotations
 
 import cv2
@@ -10,8 +10,9 @@ from scipy.spatial.transform import Rotation
 from g3t_ros.backends.base import BackendError
 from g3t_ros.backends.gravity_filter import (STANDARD_GRAVITY, accel_of_frame, acceleration_from_positions,
                                              fuse_up)
-from g3t_ros.backends.rgbd_vo import (PairMatch, angular_velocity, correct_rolling_shutter, mutual_nearest,
-                                      refine_yaw_translation)
+from g3t_ros.backends import dense_align
+from g3t_ros.backends.rgbd_vo import PairMatch, angular_velocity, correct_rolling_shutter, mutual_nearest
+from g3t_ros.backends.undistort import undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, kinect_sigma, unproject
 from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up, rot_y, rotation_error_deg
@@ -123,7 +124,7 @@ def test_fusion_removes_rotation_and_acceleration():
     raw = force_cam / np.linalg.norm(force_cam, axis=1, keepdims=True)
     raw_err = np.degrees(np.arccos(np.clip(np.sum(raw * up_true, axis=1), -1, 1)))
     assert raw_err.mean() > 2.0  # the acceleration tilts every raw reading
-    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0)
+    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
     err = np.degrees(np.arccos(np.clip(np.sum(fused * up_true, axis=1), -1, 1)))
     assert err.max() < 0.05
 
@@ -132,10 +133,10 @@ def test_fusion_averages_noise_and_reports_unknown_gravity():
     force_cam, T_ref_cam, t, up_true = _moving_camera(noise_deg=2.0, seed=3)
     raw = force_cam / np.linalg.norm(force_cam, axis=1, keepdims=True)
     raw_err = np.degrees(np.arccos(np.clip(np.sum(raw * up_true, axis=1), -1, 1)))
-    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0)
+    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
     err = np.degrees(np.arccos(np.clip(np.sum(fused * up_true, axis=1), -1, 1)))
     assert err.mean() < 0.4 * raw_err.mean()
-    assert fuse_up(force_cam, np.zeros(len(t)), t, T_ref_cam, window_s=1.0) is None
+    assert fuse_up(force_cam, np.zeros(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0) is None
 
 
 def test_acceleration_prior_keeps_short_fits_near_zero():
@@ -147,21 +148,57 @@ def test_acceleration_prior_keeps_short_fits_near_zero():
     np.testing.assert_allclose(acceleration_from_positions(exact, t, 1.0), np.tile([0.3, -0.2, 0.1], (30, 1)), atol=2e-3)
 
 
-def test_yaw_translation_refinement_recovers_exact_pose():
-    rng = np.random.default_rng(1)
-    X_src = np.column_stack([rng.uniform(-1, 1, 200), rng.uniform(-0.8, 0.8, 200), rng.uniform(1.5, 4.0, 200)])
-    R_grav_src = R_grav_cam_from_up(np.array([0.05, -0.99, 0.1]) / np.linalg.norm([0.05, -0.99, 0.1]))
-    R_grav_dst = R_grav_cam_from_up(np.array([-0.1, -0.97, -0.05]) / np.linalg.norm([-0.1, -0.97, -0.05]))
-    R_true = R_grav_dst.T @ rot_y(0.3) @ R_grav_src
-    t_true = np.array([0.1, -0.05, 0.2])
-    x = X_src @ R_true.T + t_true
-    uv = np.column_stack([K[0, 0] * x[:, 0] / x[:, 2] + K[0, 2], K[1, 1] * x[:, 1] / x[:, 2] + K[1, 2]])
-    T_init = np.eye(4)
-    T_init[:3, :3] = Rotation.from_rotvec([0.01, -0.02, 0.015]).as_matrix() @ R_true  # 6-DoF estimate, off in tilt
-    T_init[:3, 3] = t_true + [0.02, -0.01, 0.03]
-    T = refine_yaw_translation(PairMatch(T_init, X_src, uv, 200), K, R_grav_src, R_grav_dst)
-    assert rotation_error_deg(T[:3, :3], R_true) < 1e-6
-    np.testing.assert_allclose(T[:3, 3], t_true, atol=1e-8)
+def test_undistortion_puts_distorted_points_where_the_pinhole_model_does():
+    """Dots drawn where OpenCV's plumb-bob model puts known rays land, after undistortion, where
+    K alone puts them; the depth follows the same map."""
+    D = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])  # TUM freiburg1
+    rays = np.array([[x, y, 1.0] for x in (-0.45, -0.2, 0.0, 0.25, 0.45) for y in (-0.35, 0.0, 0.3)])
+    distorted = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+    rgb = np.zeros((480, 640, 3), np.uint8)
+    depth = np.full((480, 640), np.nan, np.float32)
+    for (u, v), z in zip(distorted, np.linspace(1.0, 3.0, len(rays))):
+        cv2.circle(rgb, (int(round(u)), int(round(v))), 4, (255, 255, 255), -1)
+        depth[int(round(v)) - 3:int(round(v)) + 4, int(round(u)) - 3:int(round(u)) + 4] = z
+    rgb_u, depth_u = undistort_rgbd(rgb, depth, K, D)
+    pinhole = rays[:, :2] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    for (u, v), z in zip(pinhole, np.linspace(1.0, 3.0, len(rays))):
+        patch = rgb_u[int(v) - 12:int(v) + 13, int(u) - 12:int(u) + 13, 0].astype(float)
+        ys, xs = np.nonzero(patch > 128)
+        assert xs.size > 10
+        assert abs(xs.mean() + int(u) - 12 - u) < 1.0 and abs(ys.mean() + int(v) - 12 - v) < 1.0
+        assert depth_u[int(round(v)), int(round(u))] == pytest.approx(z)
+    assert undistort_rgbd(rgb, depth, K, None)[0] is rgb  # no distortion: the very same arrays
+    assert undistort_rgbd(rgb, depth, K, np.zeros(5))[1] is depth
+
+
+@pytest.fixture(scope="module")
+def synthetic_pair():
+    from g3t_ros.synth import SynthConfig, render_sequence
+
+    seq = render_sequence(SynthConfig(frames=3, fps=10.0, width=320, height=240, seed=2))
+    return seq[0], seq[2]
+
+
+def test_dense_alignment_recovers_the_exact_relative_pose(synthetic_pair):
+    """Two exactly rendered frames 0.2 s apart (320x240): from a start 1.5 cm and 1.5 deg off, the
+    dense alignment lands on the true pose within 0.5 mm and 0.01 deg (0.18 mm and 0.004 deg
+    measured: the renderer's texture sampling is the limit at this size)."""
+    src, dst = synthetic_pair
+    T_true = np.linalg.inv(dst.T_world_cam_gt) @ src.T_world_cam_gt  # x_dst = T x_src
+    frames = [dense_align.prepare_frame(cv2.cvtColor(f.rgb, cv2.COLOR_RGB2GRAY), np.nan_to_num(f.depth), f.K,
+                                        levels=(1, 0)) for f in (src, dst)]
+    offset = np.eye(4)
+    offset[:3, :3] = Rotation.from_rotvec([0.02, -0.015, 0.01]).as_matrix()
+    offset[:3, 3] = [0.01, -0.008, 0.008]
+    result = dense_align.align(frames[0], frames[1], offset @ T_true, iterations=(8, 6))
+    E = np.linalg.inv(T_true) @ result.T_dst_src
+    assert np.linalg.norm(E[:3, 3]) < 5e-4
+    assert rotation_error_deg(E[:3, :3][None], np.eye(3)[None])[0] < 0.01
+    assert result.inliers > 0.8 * result.points
+    # no overlap at all: no answer rather than a wrong one
+    far = np.eye(4)
+    far[:3, 3] = [0.0, 0.0, -50.0]
+    assert dense_align.align(frames[0], frames[1], far) is None
 
 
 def test_angular_velocity_of_constant_rotation_and_loop_split():

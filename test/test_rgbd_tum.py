@@ -17,6 +17,7 @@ from g3t_ros.backends.calibrate import estimate_R_cam_imu
 from g3t_ros.backends.rgbd import RgbdBackend
 from g3t_ros.eval.metrics import ape_rotation_rmse_deg, ape_translation_rmse, rotation_error_deg
 from g3t_ros.geometry import R_grav_cam_from_up
+from g3t_ros.io.cameras import CAMERAS
 
 CHUNK, OVERLAP = 25, 7
 
@@ -65,7 +66,8 @@ def second_half(tum_frames):
     half = len(tum_frames) // 2
     calib = estimate_R_cam_imu(tum_frames, first_fraction=0.5)
     frames = tum_frames[half:]
-    chunks, refused = run_chunks(RgbdBackend(R_cam_imu=calib.R_cam_imu), frames)
+    freiburg1 = {**CAMERAS["freiburg1"].backend_params(), "R_cam_imu": calib.R_cam_imu}  # the rolling shutter
+    chunks, refused = run_chunks(RgbdBackend(**freiburg1), frames)
     return calib, chunks, refused, evaluate(chunks, frames)
 
 
@@ -82,8 +84,8 @@ def test_camera_to_gravity_on_second_half(second_half):
     _, chunks, refused, (gravity_err, _, _) = second_half
     assert refused == 0 and len(chunks) >= 6
     print(f"R_err mean {gravity_err.mean():.3f} median {np.median(gravity_err):.3f} deg over {gravity_err.size}")
-    assert gravity_err.mean() <= 2.0
-    assert np.median(gravity_err) <= 1.5
+    assert gravity_err.mean() <= 1.2  # 1.14 measured
+    assert np.median(gravity_err) <= 1.1  # 1.00 measured
 
 
 @pytest.mark.slow
@@ -91,9 +93,30 @@ def test_chunk_relative_poses_on_second_half(second_half):
     _, chunks, _, (_, ape_t, ape_r) = second_half
     print(f"per-chunk APE_t median {np.median(ape_t):.4f} m, APE_R median {np.median(ape_r):.3f} deg, "
           f"{len(chunks)} chunks")
-    assert np.median(ape_t) <= 0.03
+    assert np.median(ape_t) <= 0.02  # 0.0175 measured
     assert np.median(ape_r) <= 2.0
     assert ape_r.max() < 4.0 and ape_t.max() < 0.1  # no chunk is corrupted
+
+
+@pytest.mark.slow
+def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
+    """No calibration by the user: what the inference node publishes on /g3t/camera_to_gravity
+    (each keyframe once, from its first chunk) with the pipeline's defaults and the freiburg1
+    preset (mounting, rolling shutter, lens) over the whole sequence: mean <= 1.5 deg (1.22
+    measured)."""
+    from g3t_ros.backends import make_backend
+    from g3t_ros.eval.budget import gravity_budget
+    from g3t_ros.mapping.mapper import Mapper
+    from g3t_ros.mapping.offline import map_sequence
+    from g3t_ros.pipeline import InferencePipeline
+
+    pipeline = InferencePipeline(make_backend("rgbd", camera=CAMERAS["freiburg1"]))
+    mapped = map_sequence(tum_frames, pipeline, Mapper())
+    gt = dict(zip(mapped.ground_truth.stamps_ns.tolist(), mapped.ground_truth.T_world_cam))
+    published = gravity_budget(mapped.chunks, gt)["published_deg"]
+    print(f"published R_err mean {published['mean']:.3f} median {published['median']:.3f} deg "
+          f"over {published['count']} keyframes")
+    assert published["count"] >= 110 and published["mean"] <= 1.5
 
 
 def test_blurred_frames_cut_the_chunk_instead_of_corrupting_it(tum_frames):

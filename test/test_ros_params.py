@@ -29,7 +29,8 @@ def test_defaults_are_the_libraries_defaults():
 
     inf = params.defaults(params.INFERENCE_PARAMS)
     pipe = PipelineConfig()
-    for name in ("chunk_size", "overlap", "keyframe_every", "loops", "loop_chunk_size"):
+    for name in ("chunk_size", "overlap", "keyframe_every", "keyframe_interval_s", "min_chunk_fraction", "loops",
+                 "loop_chunk_size"):
         assert inf[name] == getattr(pipe, name), name
     assert inf["loop_min_gap_keyframes"] == LoopConfig().min_gap_keyframes
     assert inf["loop_similarity_threshold"] == LoopConfig().similarity_threshold

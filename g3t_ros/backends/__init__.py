@@ -15,15 +15,26 @@ _REGISTRY = {
 BACKEND_NAMES = tuple(_REGISTRY)
 
 
-def make_backend(name: str, **params) -> Backend:
-    """Instantiate the backend called ``name`` with keyword parameters (see each class)."""
-    try:
-        target = _REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKEND_NAMES)}") from None
-    module_name, class_name = target.split(":")
-    cls = getattr(importlib.import_module(module_name), class_name)
+def backend_class(name: str) -> type[Backend]:
+    """A registered backend name (rgbd, g3t, vggt) or ``package.module:Class``."""
+    if ":" not in name:
+        try:
+            name = _REGISTRY[name]
+        except KeyError:
+            raise ValueError(f"unknown backend {name!r}; choose one of {', '.join(BACKEND_NAMES)}") from None
+    module_name, class_name = name.split(":", 1)
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+def make_backend(name: str, camera=None, **params) -> Backend:
+    """Instantiate the backend called ``name`` with keyword parameters (see each class); a
+    ``camera`` (``g3t_ros.io.cameras.CameraPreset``) supplies those of its ``camera_params`` that
+    ``params`` leave unset."""
+    cls = backend_class(name)
+    if camera is not None:
+        implied = camera.backend_params()
+        params = {**{k: implied[k] for k in cls.camera_params if k in implied}, **params}
     return cls(**params)
 
 
-__all__ = ["Backend", "BackendError", "BACKEND_NAMES", "make_backend"]
+__all__ = ["Backend", "BackendError", "BACKEND_NAMES", "backend_class", "make_backend"]

@@ -18,12 +18,20 @@ class Backend(abc.ABC):
     """One way of predicting a chunk.  Subclasses set ``name`` and implement ``predict``."""
 
     name: str = ""
+    # keyword parameters a camera preset supplies (``make_backend(..., camera=)``) unless given
+    camera_params: tuple[str, ...] = ()
 
     @abc.abstractmethod
     def predict(self, frames: Sequence[Frame], chunk_id: int,
                 kind: ChunkKind = "sequential") -> ChunkPrediction:
         """Predict pointmaps and poses of ``frames`` in the first frame's gravity frame (or its
         camera frame, marked ``frame="camera"``, when gravity is unknown).  Raises BackendError."""
+
+    def missing_input(self, frame: Frame) -> str | None:
+        """The input this backend needs that ``frame`` lacks ("depth", "intrinsics", "imu"), or
+        None when the frame is usable.  The pipeline leaves such a keyframe out of its chunk (and
+        counts it), so that one frame's missing input never costs the whole chunk."""
+        return None
 
     def prepare(self, frame: Frame) -> None:
         """Optional: do per-frame work for a keyframe that a later ``predict`` will hold (called

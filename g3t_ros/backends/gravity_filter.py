@@ -7,10 +7,10 @@ averaged with weights ``exp(-0.5 ((|a| - g) / norm_sigma)^2)`` so that samples f
 Fusion (a zero-phase complementary filter): the accelerometer is trusted at low frequencies,
 the visual odometry at high frequencies.  Every frame's specific force is rotated into a common
 camera by the visual-odometry rotations and the camera centre's own acceleration (second
-derivative of the visual-odometry positions, from a local quadratic fit) is subtracted, which
-leaves gravity; frame k's up vector is the Gaussian-weighted mean (sigma ``window_s`` seconds
-around frame k's stamp) of these vectors, rotated back into camera k.  Rotating or accelerating
-the camera therefore does not tilt the estimate.
+derivative of the visual-odometry positions, from a local quadratic fit over a short window) is
+subtracted, which leaves gravity; frame k's up vector is the Gaussian-weighted mean (sigma
+``window_s`` seconds around frame k's stamp) of these vectors, rotated back into camera k.
+Rotating or accelerating the camera therefore does not tilt the estimate.
 """
 from __future__ import annotations
 
@@ -83,18 +83,20 @@ def acceleration_from_positions(positions: np.ndarray, stamps_s: np.ndarray, win
 
 
 def fuse_up(force_cam: np.ndarray, weight: np.ndarray, stamps_s: np.ndarray, T_ref_cam: np.ndarray,
-            window_s: float, fusion_stamps_s: np.ndarray | None = None) -> np.ndarray | None:
+            window_s: float, accel_window_s: float, fusion_stamps_s: np.ndarray | None = None) -> np.ndarray | None:
     """Fuse per-frame accelerometer readings with the visual odometry.
 
     force_cam (N, 3) specific force in each camera (m/s^2), weight (N,), stamps_s (N,) seconds,
     T_ref_cam (N, 4, 4) poses of the cameras in one common reference camera (visual odometry,
-    metres).  ``fusion_stamps_s`` (default ``stamps_s``) place the frames for the fusion window
-    (a loop chunk closes the gap between its halves so that both share one estimate).  Returns
-    the (N, 3) fused unit up in each camera, or None when some frame has no measurement near
-    enough in time to be estimated.
+    metres).  ``window_s``: sigma of the fusion window; ``accel_window_s``: sigma of the fit of
+    the camera's own acceleration (short: a hand-held camera's acceleration changes within a
+    second, and what the fit misses tilts gravity by |a| / g).  ``fusion_stamps_s`` (default
+    ``stamps_s``) place the frames for the fusion window (a loop chunk closes the gap between its
+    halves so that both share one estimate).  Returns the (N, 3) fused unit up in each camera,
+    or None when some frame has no measurement near enough in time to be estimated.
     """
     R_ref_cam = T_ref_cam[:, :3, :3]
-    accel_ref = acceleration_from_positions(T_ref_cam[:, :3, 3], stamps_s, window_s)
+    accel_ref = acceleration_from_positions(T_ref_cam[:, :3, 3], stamps_s, accel_window_s)
     up_ref = (np.einsum("nij,nj->ni", R_ref_cam, force_cam) - accel_ref) * weight[:, None]
     fused_ref = _gaussian_kernel(stamps_s if fusion_stamps_s is None else fusion_stamps_s, window_s) @ up_ref
     norm = np.linalg.norm(fused_ref, axis=1)

@@ -50,6 +50,7 @@ arrives, so that a completed chunk is left only its tracking.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -57,19 +58,24 @@ import weakref
 from collections import OrderedDict
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import cv2
 
 import numpy as np
 
+from g3t_ros.backends import dense_align
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.backends.gravity_filter import fuse_up, measured_force
 from g3t_ros.backends.rgbd_vo import (FrameFeatures, OrbExtractor, PairMatch, angular_velocity,
-                                      correct_rolling_shutter, match_pair, refine_yaw_translation)
+                                      correct_rolling_shutter, match_pair)
+from g3t_ros.backends.undistort import undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, unproject
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
 from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up
 from g3t_ros.geometry.rotations import R_from_quat_xyzw
-from g3t_ros.io.intrinsics import resolve_intrinsics
+from g3t_ros.io.cameras import resolve_intrinsics
 
 log = logging.getLogger(__name__)
 
@@ -89,12 +95,14 @@ def _rotation_param(R_cam_imu) -> np.ndarray | None:
 class RgbdBackend(Backend):
     """Depth + accelerometer + visual odometry backend.
 
-    intrinsics:       K used when a frame has none: None (frames must carry K), a TUM preset
-                      ("freiburg1"/"freiburg2"/"freiburg3") or a (3, 3) matrix at the colour size.
+    intrinsics:       K used when a frame has none: None (frames must carry K), a camera preset
+                      ("freiburg1", ..., ``g3t_ros.io.cameras``) or a (3, 3) matrix at the colour size.
     imu_axes:         accelerometer axis convention for ``up_from_accel`` ("tum": Kinect).
     R_cam_imu:        fixed accelerometer-to-camera rotation, (3, 3) or xyzw quaternion, applied
                       after the axis mapping (``g3t calibrate-imu`` estimates it); None = identity.
     gravity_window_s: sigma (s) of the Gaussian window of the gravity fusion.
+    accel_window_s:   sigma (s) of the fit of the camera's own acceleration, which the fusion
+                      subtracts from the accelerometer readings.
     accel_norm_sigma: m/s^2; accelerometer samples are weighted by their distance from 1 g.
     min_depth, max_depth: metres; readings outside are invalid (confidence 0).
     n_features:       ORB features per frame.
@@ -105,34 +113,51 @@ class RgbdBackend(Backend):
                       false bridge is worse than none, so this is stricter than min_inliers).
     max_skipped_frames: untrackable frames in a row that are left out of a chunk (their stamps
                       are missing from the prediction) before the chunk is cut instead.
-    refine_iterations: Gauss-Newton iterations of the yaw + translation refinement.
-    rolling_shutter_s: colour readout time, top to bottom row (Kinect v1: about 0.03 s); the
-                      registrations are re-solved for it with the odometry's angular velocity.
-                      0 for global-shutter cameras.
+    distortion:       lens distortion (OpenCV k1, k2, p1, p2, k3) of frames that carry none; the
+                      images are undistorted before anything else.
+    dense:            refine every registration by dense RGB-D alignment (``dense_align``) from its
+                      PnP pose: True, False, or "auto" = for global-shutter cameras
+                      (``rolling_shutter_s`` 0): the dense residuals do not model a rolling
+                      shutter, and on the Kinect's (TUM freiburg1) they made tracking worse.
+    dense_widths, dense_iterations, dense_points, dense_sigma_intensity: image widths (pixels)
+                      of the pyramid levels used, coarsest first (each the nearest power-of-two
+                      reduction of the image), Levenberg-Marquardt systems per level, source
+                      pixels per level, photometric noise scale.
+    dense_max_correction: (metres, degrees) the dense result may move the PnP pose at most (a
+                      PnP pose between frames seconds apart can be centimetres off); beyond it, or
+                      with fewer than ``dense_min_overlap`` of the source pixels in the overlap at
+                      the end, the PnP pose is kept.
+    rolling_shutter_s: colour readout time, top to bottom row (Kinect v1: about 0.03 s, set by
+                      the camera presets); the registrations are re-solved for it with the
+                      odometry's angular velocity.  0 (default): a global-shutter camera.
     workers:          threads for the per-frame work (depth cleaning, ORB, pointmaps), besides
                       the caller's thread, which tracks.
     feature_cache:    frames whose ORB features are kept for later chunks (0: none).
     """
 
     name = "rgbd"
+    camera_params = ("R_cam_imu", "rolling_shutter_s")
 
-    def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 1.5,
+    def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 2.0,
+                 accel_window_s: float = 0.3,
                  accel_norm_sigma: float = 0.5, min_depth: float = 0.3, max_depth: float = 5.0,
                  n_features: int = 800, ransac_px: float = 3.0, ransac_iters: int = 100,
                  min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
-                 max_skipped_frames: int = 2,
-                 refine_iterations: int = 6, rolling_shutter_s: float = 0.03, workers: int = 2,
+                 max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
+                 dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
+                 dense_max_correction=(0.15, 8.0), dense_min_overlap: float = 0.3, rolling_shutter_s: float = 0.0, workers: int = 2,
                  feature_cache: int = 32):
         self.K_default = None if intrinsics is None else resolve_intrinsics(intrinsics, "")
         self.imu_axes = imu_axes
         self.R_cam_imu = _rotation_param(R_cam_imu)
-        if gravity_window_s <= 0 or accel_norm_sigma <= 0:
-            raise ValueError("gravity_window_s and accel_norm_sigma must be positive")
+        if gravity_window_s <= 0 or accel_window_s <= 0 or accel_norm_sigma <= 0:
+            raise ValueError("gravity_window_s, accel_window_s and accel_norm_sigma must be positive")
         if not 0 <= min_depth < max_depth:
             raise ValueError(f"need 0 <= min_depth < max_depth, got {min_depth}, {max_depth}")
         if min_inliers < 4:
             raise ValueError("min_inliers must be at least 4 (PnP needs 4 points)")
         self.gravity_window_s = float(gravity_window_s)
+        self.accel_window_s = float(accel_window_s)
         self.accel_norm_sigma = float(accel_norm_sigma)
         self.min_depth, self.max_depth = float(min_depth), float(max_depth)
         self.ransac_px, self.ransac_iters = float(ransac_px), int(ransac_iters)
@@ -140,10 +165,25 @@ class RgbdBackend(Backend):
         self.max_skipped_frames = int(max_skipped_frames)
         self.keyframe_inliers = int(keyframe_inliers)
         self.loop_min_inliers = max(int(loop_min_inliers), self.min_inliers)
-        self.refine_iterations = int(refine_iterations)
         if rolling_shutter_s < 0:
             raise ValueError("rolling_shutter_s must be >= 0")
         self.rolling_shutter_s = float(rolling_shutter_s)
+        if dense not in ("auto", True, False):
+            raise ValueError(f"dense must be 'auto', true or false, got {dense!r}")
+        self.dense = self.rolling_shutter_s == 0 if dense == "auto" else bool(dense)
+        self.distortion = None if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
+        if self.distortion is not None and self.distortion.size not in (4, 5, 8):
+            raise ValueError(f"distortion must hold 4, 5 or 8 OpenCV coefficients, got {self.distortion.size}")
+        self.dense_widths = tuple(int(w) for w in dense_widths)
+        self.dense_iterations = tuple(int(i) for i in dense_iterations)
+        if (len(self.dense_iterations) != len(self.dense_widths) or sorted(self.dense_widths) != list(self.dense_widths)
+                or min(self.dense_widths) < 16):
+            raise ValueError("dense_widths must grow (coarsest first, at least 16 px), with one dense_iterations "
+                             "entry each")
+        self.dense_points = int(dense_points)
+        self.dense_sigma_intensity = float(dense_sigma_intensity)
+        self.dense_max_correction = (float(dense_max_correction[0]), float(dense_max_correction[1]))
+        self.dense_min_overlap = float(dense_min_overlap)
         if workers < 1 or feature_cache < 0:
             raise ValueError("need workers >= 1 and feature_cache >= 0")
         self.workers = int(workers)
@@ -158,25 +198,47 @@ class RgbdBackend(Backend):
                                "backend has none configured (set intrinsics=...)")
         return np.asarray(K, dtype=np.float64)
 
-    def _depth(self, frame: Frame, index: int) -> np.ndarray:
+    def _images(self, frame: Frame, index: int, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's colour and depth (at the colour size), undistorted when the frame (or the
+        backend's ``distortion``) has lens distortion."""
         if frame.depth is None:
             raise BackendError(f"frame {index} (stamp {frame.stamp_ns}) has no depth image: the rgbd "
                                "backend needs registered depth (use the g3t backend for colour only)")
-        return depth_to_colour_size(np.asarray(frame.depth, dtype=np.float32), frame.size_hw)
+        depth = depth_to_colour_size(np.asarray(frame.depth, dtype=np.float32), frame.size_hw)
+        distortion = frame.distortion if frame.distortion is not None else self.distortion
+        return undistort_rgbd(frame.rgb, depth, K, distortion)
+
+    def missing_input(self, frame: Frame) -> str | None:
+        if frame.depth is None:
+            return "depth"
+        if frame.K is None and self.K_default is None:
+            return "intrinsics"
+        return None  # a frame without accelerometer data takes gravity from the others of its chunk
 
     # -- prediction -----------------------------------------------------------------------
     def prepare(self, frame: Frame) -> None:
-        """Extract and cache the ORB features of ``frame`` (nothing when the cache is off or the
-        frame lacks depth or intrinsics: ``predict`` reports those)."""
+        """Extract and cache the ORB features and the dense pyramid of ``frame`` (nothing when the
+        cache is off or the frame lacks depth or intrinsics: ``predict`` reports those)."""
         if self._features.size == 0:
             return
         try:
             K = self._intrinsics(frame, 0)
             if self._features.get(frame, K) is None:
-                depth, _ = depth_confidence(self._depth(frame, 0), self.min_depth, self.max_depth)
-                self._features.put(frame, K, self._orb(frame.rgb, depth, K))
+                rgb, depth = self._images(frame, 0, K)
+                clean, _ = depth_confidence(depth, self.min_depth, self.max_depth)
+                self._features.put(frame, K, self._frame_data(rgb, clean, K))
         except BackendError:
             return
+
+    def _frame_data(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> "_FrameData":
+        """The undistorted colour, its ORB features and (with dense alignment) its pyramid, of one
+        frame; ``depth`` is the clean depth (0 = invalid)."""
+        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+        pyramid = None
+        if self.dense:
+            levels = dense_align.levels_for_widths(gray.shape[1], self.dense_widths)
+            pyramid = dense_align.prepare_frame(gray, depth, K, levels, self.dense_points)
+        return _FrameData(rgb, self._orb(gray, depth, K), pyramid)
 
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
         frames = list(frames)
@@ -197,30 +259,35 @@ class RgbdBackend(Backend):
         features_done = np.zeros(n_input)
         cached = np.zeros(n_input, dtype=bool)
 
-        def frame_features(i: int) -> FrameFeatures:
-            depth_confidence(self._depth(frames[i], i), self.min_depth, self.max_depth, out=(depth[i], conf[i]))
-            features = self._features.get(frames[i], Ks[i])
-            cached[i] = features is not None
-            if features is None:
-                features = self._orb(frames[i].rgb, depth[i], Ks[i])
-                self._features.put(frames[i], Ks[i], features)
+        def frame_data(i: int) -> _FrameData:
+            rgb, raw_depth = self._images(frames[i], i, Ks[i])
+            depth_confidence(raw_depth, self.min_depth, self.max_depth, out=(depth[i], conf[i]))
+            data = self._features.get(frames[i], Ks[i])
+            cached[i] = data is not None
+            if data is None:
+                data = self._frame_data(rgb, depth[i], Ks[i])
+                self._features.put(frames[i], Ks[i], data)
             features_done[i] = time.perf_counter()
-            return features
+            return data
 
-        pending = [pool.submit(frame_features, i) for i in range(n_input)]
-        stacked_colors = pool.submit(np.stack, [f.rgb for f in frames])
+        pending = [pool.submit(frame_data, i) for i in range(n_input)]
         try:
             split = _loop_split(frames) if kind == "loop" else None
-            kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split)
+            # each registration is refined on the pool as soon as its PnP pose is known
+            refine = ((lambda match, src, dst: pool.submit(self._refine, match, pending[src].result(),
+                                                           pending[dst].result()))
+                      if self.dense else None)
+            kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split, refine)
+            pairs = [(parent, match.result() if isinstance(match, Future) else match) for parent, match in pairs]
         finally:  # a frame's input error (no depth, bad size) comes before any tracking error
-            features = [f.result() for f in pending]
+            data = [f.result() for f in pending]
         t2 = time.perf_counter()
         t1 = min(max(features_done), t2)
         n = len(kept)
-        frames, Ks, features = [frames[i] for i in kept], Ks[kept], [features[i] for i in kept]
-        colors = stacked_colors.result().astype(np.uint8, copy=False)
+        frames, Ks, features = [frames[i] for i in kept], Ks[kept], [data[i].features for i in kept]
+        colors = np.stack([data[i].rgb for i in kept])
         if n < n_input:
-            depth, conf, colors = depth[kept], conf[kept], colors[kept]
+            depth, conf = depth[kept], conf[kept]
         split = None if split is None else kept.index(split)
 
         T_c0_cam = _chain(pairs, [m.T_dst_src for _, m in pairs])
@@ -229,26 +296,22 @@ class RgbdBackend(Backend):
         if self.rolling_shutter_s > 0 and pairs:
             omega = angular_velocity(T_c0_cam[:, :3, :3], stamps_s, split)
             h = frames[0].size_hw[0]
-            pairs = [(p, correct_rolling_shutter(m, Ks[k], omega[p], omega[k], self.rolling_shutter_s, h))
+            pairs = [(p, _rolling_shutter_corrected(m, Ks[k], omega[p], omega[k], self.rolling_shutter_s, h))
                      for k, (p, m) in enumerate(pairs, start=1)]
             T_c0_cam = _chain(pairs, [m.T_dst_src for _, m in pairs])
         force, weight = measured_force(frames, axes=self.imu_axes, R_cam_imu=self.R_cam_imu,
                                        norm_sigma=self.accel_norm_sigma)
-        up = None
-        if weight.any():
-            up = fuse_up(force, weight, stamps_s, T_c0_cam, self.gravity_window_s,
-                         fusion_stamps_s=_close_gap(stamps_s, split))
-        if up is None:
+        up_cam = fuse_up(force, weight, stamps_s, T_c0_cam, self.gravity_window_s, self.accel_window_s,
+                         fusion_stamps_s=_close_gap(stamps_s, split)) if weight.any() else None
+        if up_cam is None:
             log.warning("chunk %d: no usable accelerometer data, predicting in the camera frame", chunk_id)
             frame_name, R_grav_cam, T_chunk_cam = "camera", np.tile(np.eye(3), (n, 1, 1)), T_c0_cam
         else:
             frame_name = "gravity"
-            R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up])
-            refined = [refine_yaw_translation(m, Ks[k], R_grav_cam[p], R_grav_cam[k], self.refine_iterations)
-                       for (p, m), k in zip(pairs, range(1, n))]
+            R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up_cam])
             G0 = np.eye(4)
             G0[:3, :3] = R_grav_cam[0]
-            T_chunk_cam = G0 @ _chain(pairs, refined)
+            T_chunk_cam = G0 @ T_c0_cam
         t3 = time.perf_counter()
 
         points = np.empty(conf.shape + (3,), dtype=np.float32)
@@ -262,7 +325,8 @@ class RgbdBackend(Backend):
             "features_cached": int(cached.sum()),
             "skipped": [i for i in range(n_input if cut_at is None else cut_at) if i not in kept],
             "gravity_weight": weight.round(4).tolist(),
-            "gravity": "none" if up is None else "accelerometer",
+            "gravity": "none" if up_cam is None else "accelerometer",
+            "dense_refined": sum(m.T_sparse is not None for _, m in pairs),
             "timing_s": {"features": round(t1 - t0, 4), "tracking": round(t2 - t1, 4),
                          "refine": round(t3 - t2, 4), "pointmaps": round(t4 - t3, 4)},
         }
@@ -276,12 +340,14 @@ class RgbdBackend(Backend):
             R_grav_cam=R_grav_cam, intrinsics=Ks[:n], metric=True, depth=depth,
             depth_conf=conf, info=info).validate()
 
-    def _track(self, features, Ks, kind, split) -> tuple[list[int], list[tuple[int, PairMatch]], int | None]:
+    def _track(self, data, Ks, kind, split, refine=None) -> tuple[list[int], list[tuple[int, PairMatch]], int | None]:
         """Register every frame to an earlier tracked frame.
 
         Returns (kept, pairs, cut_at): ``kept`` the indices of the tracked frames in order,
         ``pairs[i] = (parent, match)`` for frame ``kept[i + 1]`` with ``parent`` an index into
         ``kept``, and the index where a sequential chunk was cut (None when it was not).
+        ``refine(match, src_frame, dst_frame)``, when given, replaces each match as it is made
+        (e.g. by a future of its refinement).
 
         Keyframe scheme against drift: frame k is registered to the current keyframe when they
         share at least ``keyframe_inliers`` inliers; otherwise to whichever of the keyframe and
@@ -297,7 +363,7 @@ class RgbdBackend(Backend):
         keyframe = 0
         skipped: list[int] = []
         k = 0
-        while k + 1 < len(features):
+        while k + 1 < len(data):
             k += 1
             last = len(kept) - 1
             if k == split:
@@ -306,7 +372,7 @@ class RgbdBackend(Backend):
                 candidates = (keyframe, last) if keyframe < last else (last,)
             best, best_n, best_parent = None, -1, -1
             for p in candidates:
-                match, n_inl = self._match(features[kept[p]], features[k], Ks[k])
+                match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k])
                 if n_inl > best_n:
                     best, best_n, best_parent = match, n_inl, p
                 if k != split and n_inl >= self.keyframe_inliers:
@@ -314,7 +380,7 @@ class RgbdBackend(Backend):
             if k == split and best_n < self.loop_min_inliers:
                 best = None
             if best is not None:
-                pairs.append((best_parent, best))
+                pairs.append((best_parent, best if refine is None else refine(best, kept[best_parent], k)))
                 kept.append(k)
                 skipped = []
                 if best_parent != keyframe or best_n < self.keyframe_inliers or k == split:
@@ -328,22 +394,59 @@ class RgbdBackend(Backend):
                 raise BackendError(f"loop chunk: tracking lost at frame {k} ({best_n} inliers, need {self.min_inliers})")
             skipped.append(k)
             if len(skipped) <= self.max_skipped_frames:
-                log.info("frame %d of %d registers to no tracked frame (%d inliers): skipped", k, len(features), best_n)
+                log.info("frame %d of %d registers to no tracked frame (%d inliers): skipped", k, len(data), best_n)
                 continue
             if len(kept) == 1:  # start again from the first of them, without the anchor
                 log.info("frames %s do not register to frame %d: dropping it", skipped, kept[0])
                 kept, keyframe, k, skipped = [skipped[0]], 0, skipped[0], []
                 continue
-            log.info("tracking lost at frame %d of %d (%d inliers): chunk cut", skipped[0], len(features), best_n)
+            log.info("tracking lost at frame %d of %d (%d inliers): chunk cut", skipped[0], len(data), best_n)
             return kept, pairs, skipped[0]
         if len(kept) < 2:
-            raise BackendError(f"tracking lost: no two of the chunk's {len(features)} frames register "
+            raise BackendError(f"tracking lost: no two of the chunk's {len(data)} frames register "
                                f"(need {self.min_inliers} PnP inliers)")
         return kept, pairs, None
 
     def _match(self, src, dst, K):
         return match_pair(src, dst, K, min_inliers=self.min_inliers, ransac_px=self.ransac_px,
                           ransac_iters=self.ransac_iters)
+
+    def _refine(self, match: PairMatch, src: "_FrameData", dst: "_FrameData") -> PairMatch:
+        """``match`` with its pose refined by dense alignment from the PnP pose (kept as
+        ``T_sparse``), or unchanged when dense alignment is off, keeps too little overlap, or
+        moves the pose by more than ``dense_max_correction`` (a wrong local minimum)."""
+        if src.dense is None or dst.dense is None:
+            return match
+        result = dense_align.align(src.dense, dst.dense, match.T_dst_src, self.dense_iterations,
+                                   self.dense_sigma_intensity)
+        if result is None or result.inliers < self.dense_min_overlap * result.points:
+            return match
+        correction = result.T_dst_src @ np.linalg.inv(match.T_dst_src)
+        angle = np.degrees(np.arccos(np.clip((np.trace(correction[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if np.linalg.norm(correction[:3, 3]) > self.dense_max_correction[0] or angle > self.dense_max_correction[1]:
+            return match
+        return dataclasses.replace(match, T_dst_src=result.T_dst_src, T_sparse=match.T_dst_src)
+
+
+@dataclass(frozen=True)
+class _FrameData:
+    """One frame as tracking sees it: its undistorted colour, ORB features and dense pyramid."""
+
+    rgb: np.ndarray
+    features: FrameFeatures
+    dense: dense_align.DenseFrame | None
+
+
+def _rolling_shutter_corrected(match: PairMatch, K: np.ndarray, omega_src: np.ndarray, omega_dst: np.ndarray,
+                               readout_s: float, height: int) -> PairMatch:
+    """``correct_rolling_shutter`` for a match whatever refined it: the correction that the
+    rolling-shutter re-solve makes to the PnP pose is applied to the match's (dense) pose."""
+    if match.T_sparse is None:
+        return correct_rolling_shutter(match, K, omega_src, omega_dst, readout_s, height)
+    sparse = dataclasses.replace(match, T_dst_src=match.T_sparse, T_sparse=None)
+    corrected = correct_rolling_shutter(sparse, K, omega_src, omega_dst, readout_s, height)
+    delta = corrected.T_dst_src @ np.linalg.inv(match.T_sparse)
+    return dataclasses.replace(corrected, T_dst_src=delta @ match.T_dst_src, T_sparse=corrected.T_dst_src)
 
 
 class _FeatureCache:
@@ -356,7 +459,7 @@ class _FeatureCache:
         self._entries: OrderedDict[int, tuple] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, frame: Frame, K: np.ndarray) -> FrameFeatures | None:
+    def get(self, frame: Frame, K: np.ndarray) -> _FrameData | None:
         with self._lock:
             entry = self._entries.get(frame.stamp_ns)
             if entry is None:
@@ -367,7 +470,7 @@ class _FeatureCache:
             self._entries.move_to_end(frame.stamp_ns)
             return features
 
-    def put(self, frame: Frame, K: np.ndarray, features: FrameFeatures) -> None:
+    def put(self, frame: Frame, K: np.ndarray, features: _FrameData) -> None:
         if self.size == 0:
             return
         try:

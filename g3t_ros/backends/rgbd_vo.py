@@ -4,10 +4,7 @@ A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints of src lifted with src
 matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst; ``cv2.solvePnPRansac``
 (AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with the refined pose) gives
 ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter`` re-solves a pair with
-every observation moved to its frame's mid-exposure instant.  ``refine_yaw_translation``
-re-solves a pair with both cameras' gravity known: only the yaw between the two gravity frames
-and the translation are free (4 DoF, Gauss-Newton with Huber weights on the reprojection error
-of the RANSAC inliers).
+every observation moved to its frame's mid-exposure instant.
 """
 from __future__ import annotations
 
@@ -17,8 +14,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
-
-from g3t_ros.geometry import rot_y, yaw_of
 
 
 @dataclass(frozen=True)
@@ -45,6 +40,7 @@ class PairMatch:
     X_src: np.ndarray  # (n, 3) float64 inlier points in the src camera frame
     uv_dst: np.ndarray  # (n, 2) float64 their pixels in dst
     n_inliers: int
+    T_sparse: np.ndarray | None = None  # the PnP pose, when T_dst_src was refined from it
 
 
 class OrbExtractor:
@@ -54,13 +50,12 @@ class OrbExtractor:
         self.n_features = int(n_features)
         self._local = threading.local()
 
-    def __call__(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
-        """Features of an (H, W, 3) uint8 RGB image with its (H, W) clean depth (0 = invalid):
+    def __call__(self, gray: np.ndarray, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
+        """Features of an (H, W) uint8 grey image with its (H, W) clean depth (0 = invalid):
         each keypoint is lifted along its own (sub-pixel) ray with the depth of its nearest pixel."""
         orb = getattr(self._local, "orb", None)
         if orb is None:
             orb = self._local.orb = cv2.ORB_create(nfeatures=self.n_features)
-        gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         keypoints, desc = orb.detectAndCompute(gray, None)
         if desc is None or not keypoints:
             return FrameFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
@@ -74,36 +69,26 @@ class OrbExtractor:
         return FrameFeatures(uv, desc, xyz.astype(np.float32), z > 0)
 
 
-def mutual_nearest(desc_src: np.ndarray, desc_dst: np.ndarray, block_rows: int = 64) -> tuple[np.ndarray, np.ndarray]:
+def mutual_nearest(desc_src: np.ndarray, desc_dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cross-checked nearest neighbours of (n, 32) and (m, 32) uint8 ORB descriptors under the
-    Hamming distance: (src indices ascending, their dst indices), the pairs that are each
-    other's nearest (first index on ties), as ``cv2.BFMatcher(NORM_HAMMING, crossCheck=True)``.
-
-    The (n, m) distance matrix is computed once (the matcher computes it once per direction),
-    64 bits at a time by XOR + popcount over blocks of ``block_rows`` rows that stay in cache,
-    then searched along both axes.
-    """
-    words_src = np.ascontiguousarray(desc_src).view(np.uint64)  # (n, 4)
-    words_dst = np.ascontiguousarray(desc_dst).view(np.uint64).T.copy()  # (4, m)
-    n, m = words_src.shape[0], words_dst.shape[1]
-    if n == 0 or m == 0:
+    Hamming distance (``cv2.BFMatcher(NORM_HAMMING, crossCheck=True)``, which runs without the
+    GIL): (src indices ascending, their dst indices), the pairs that are each other's nearest."""
+    if len(desc_src) == 0 or len(desc_dst) == 0:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    dist = np.empty((n, m), np.uint16)  # up to 256
-    xor = np.empty((block_rows, m), np.uint64)
-    bits = np.empty((block_rows, m), np.uint8)
-    for r in range(0, n, block_rows):
-        d = dist[r:r + block_rows]
-        x, b = xor[:d.shape[0]], bits[:d.shape[0]]
-        for w, word_dst in enumerate(words_dst):
-            np.bitwise_xor(words_src[r:r + d.shape[0], w, None], word_dst[None, :], out=x)
-            if w == 0:
-                np.bitwise_count(x, out=d)
-            else:
-                d += np.bitwise_count(x, out=b)
-    nearest_dst = dist.argmin(axis=1)
-    nearest_src = dist.argmin(axis=0)
-    src = np.flatnonzero(nearest_src[nearest_dst] == np.arange(n))
-    return src, nearest_dst[src]
+    matches = _matcher().match(np.ascontiguousarray(desc_src), np.ascontiguousarray(desc_dst))
+    pairs = np.array(sorted((m.queryIdx, m.trainIdx) for m in matches), dtype=np.intp).reshape(-1, 2)
+    return pairs[:, 0], pairs[:, 1]
+
+
+_MATCHERS = threading.local()
+
+
+def _matcher() -> cv2.BFMatcher:
+    """One cross-checking Hamming matcher per thread."""
+    matcher = getattr(_MATCHERS, "bf", None)
+    if matcher is None:
+        matcher = _MATCHERS.bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+    return matcher
 
 
 def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inliers: int,
@@ -189,45 +174,4 @@ def _project(K: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.stack([K[0, 0] * x[:, 0] / x[:, 2] + K[0, 2], K[1, 1] * x[:, 1] / x[:, 2] + K[1, 2]], axis=1)
 
 
-_HAT_Y = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]])  # [e_y]x: d rot_y(a) / da at 0
-
-
-def refine_yaw_translation(match: PairMatch, K: np.ndarray, R_grav_src: np.ndarray, R_grav_dst: np.ndarray,
-                           iterations: int = 6, huber_px: float = 1.5) -> np.ndarray:
-    """4-DoF refinement of ``match`` with both cameras' roll and pitch fixed.
-
-    The pose is ``R_dst_src = R_grav_dst^T R_yaw R_grav_src`` with ``R_yaw`` a rotation about
-    the gravity (y) axis taking gravity frame src to gravity frame dst, initialised as the
-    rotation about y nearest to the 6-DoF estimate.  Returns the refined (4, 4) ``T_dst_src``.
-    """
-    R_yaw = rot_y(yaw_of(R_grav_dst @ match.T_dst_src[:3, :3] @ R_grav_src.T))
-    t = match.T_dst_src[:3, 3].copy()
-    Y = match.X_src @ R_grav_src.T  # points in the src gravity frame
-    for _ in range(iterations):
-        Z = Y @ R_yaw.T
-        x = Z @ R_grav_dst + t  # R_grav_dst^T Z
-        r = (_project(K, x) - match.uv_dst).ravel()
-        # d x / d(delta yaw) for R_yaw <- R_yaw rot_y(delta); d x / d t = I
-        dx_dpsi = (Y @ _HAT_Y.T) @ R_yaw.T @ R_grav_dst
-        inv_z = 1.0 / x[:, 2]
-        J = np.zeros((x.shape[0], 2, 4))
-        for axis, f in ((0, K[0, 0]), (1, K[1, 1])):
-            dproj = np.zeros((x.shape[0], 3))
-            dproj[:, axis] = f * inv_z
-            dproj[:, 2] = -f * x[:, axis] * inv_z ** 2
-            J[:, axis, 0] = np.einsum("ij,ij->i", dproj, dx_dpsi)
-            J[:, axis, 1:] = dproj
-        J = J.reshape(-1, 4)
-        a = np.abs(r)
-        w = np.where(a <= huber_px, 1.0, huber_px / np.maximum(a, 1e-12))
-        H = J.T @ (J * w[:, None])
-        step = -np.linalg.solve(H + 1e-9 * np.eye(4), J.T @ (w * r))
-        R_yaw = R_yaw @ rot_y(step[0])
-        t = t + step[1:]
-        if np.abs(step).max() < 1e-7:
-            break
-    T = np.eye(4)
-    T[:3, :3] = R_grav_dst.T @ R_yaw @ R_grav_src
-    T[:3, 3] = t
-    return T
 

@@ -7,8 +7,11 @@ import json
 
 # name -> one-line help; module g3t_ros.bench.<name> provides add_arguments(parser), measure(args) -> dict
 BENCHMARKS = {
+    "accuracy": "error budget of mapped sequences: tracking, gravity, alignment, graph against ground truth",
     "align": "Sim(3) and Sim_y(3) IRLS alignment of 7 overlapping 392x518 pointmaps",
+    "bag": "bz2 bag: g3t convert-bag and the chunk read-ahead against the floor (one core's bz2 rate x cores)",
     "backend": "rgbd backend time per 25-frame chunk at 640x480",
+    "delivery": "how much of a 30 Hz RGB-D stream reaches another process, with and without g3t_ros's DDS profile",
     "graph": "iSAM2 update per chunk on a 1,000-chunk graph; batch solve of 300 chunks",
     "map": "re-placing and packing a 1-million-point map",
     "model": "G3T / VGGT network time and peak memory",

@@ -102,13 +102,15 @@ class TumBagWriter:
         """(H, W) metres (NaN = no reading) on the depth topic; 32FC1 keeps NaN, 16UC1 writes 0."""
         self._image(self.topics.depth, stamp_ns, depth_m, encoding)
 
-    def write_camera_info(self, stamp_ns: int, K: np.ndarray, width: int, height: int, *, depth: bool = False) -> None:
-        """Pinhole camera_info without distortion (the TUM images are used unrectified)."""
+    def write_camera_info(self, stamp_ns: int, K: np.ndarray, width: int, height: int, *, depth: bool = False,
+                          distortion: np.ndarray | None = None) -> None:
+        """camera_info of the (unrectified) images: K and the plumb-bob ``distortion`` (zeros: none)."""
         topic = self.topics.depth_info if depth else self.topics.rgb_info
         K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         P = np.hstack([K, np.zeros((3, 1))])
         roi = self._types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        matrices = {"D": np.zeros(5), "K": K.ravel(), "R": np.eye(3).ravel(), "P": P.ravel()}
+        D = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+        matrices = {"D": D, "K": K.ravel(), "R": np.eye(3).ravel(), "P": P.ravel()}
         if self.fmt == ROS2:
             matrices = {key.lower(): value for key, value in matrices.items()}
         msg = self._types[CAMERA_INFO](

@@ -1,5 +1,6 @@
-"""Frames from ROS 1 bags (incl. bz2/lz4-compressed chunks) and ROS 2 bags (sqlite3, MCAP)
-in the TUM layout, through ``rosbags.highlevel.AnyReader`` (no ROS runtime).
+"""Frames from ROS 1 bags (incl. bz2/lz4-compressed chunks, decompressed ahead on all cores by
+``g3t_ros.io.readahead``) and ROS 2 bags (sqlite3, MCAP) in the TUM layout, through
+``rosbags.highlevel.AnyReader`` (no ROS runtime).
 
 One pass in bag-time order.  A colour image becomes a frame once the bag has advanced
 ``horizon_s`` past it, so that the depth image (nearest header stamp within
@@ -8,10 +9,11 @@ raw samples, accelerometer axes) and the ground truth (``world_frame -> camera_f
 /tf, interpolated) that belong to it have arrived.  Memory stays bounded by ``horizon_s``.
 All stamps are header stamps (int ns).
 
-Intrinsics (``intrinsics=``): 'auto' (default; also None) uses camera_info, except that the ROS default
-(f = 525, c = 319.5, 239.5) that the official TUM bags carry is replaced by the calibrated
-preset when the bag's name names the Kinect (freiburg1/2/3, fr1/2/3); 'camera_info' uses
-camera_info as is; a preset name or a (3, 3) K overrides it.
+Intrinsics and lens distortion (``intrinsics=``): 'auto' (default; also None) uses camera_info
+(K and its plumb-bob D), except that the ROS default (f = 525, c = 319.5, 239.5, no D) that the
+official TUM bags carry is replaced by the bag's camera (``g3t_ros.io.cameras``: a camera.yaml
+beside the bag, or the Kinect preset its name names: freiburg1/2/3, fr1/2/3); 'camera_info' uses
+camera_info as is; a preset name or a (3, 3) pinhole K overrides it.
 """
 from __future__ import annotations
 
@@ -25,11 +27,12 @@ import numpy as np
 
 from g3t_ros.frame import Frame
 from g3t_ros.geometry.rotations import pose_from_tq
+from g3t_ros.io import readahead
 from g3t_ros.io.association import accel_window, nearest_within, poses_at
 from g3t_ros.io.bag_layout import CAMERA_INFO, IMAGE, IMU, ROS1, ROS2, TF_TYPES, TUM_TOPICS, BagTopics, same_frame, typestore
 from g3t_ros.io.encodings import decode_image, is_depth_encoding
 from g3t_ros.io.errors import BagReadError, ImageDecodeError, InputError, MissingTopicsError, SourceNotFoundError
-from g3t_ros.io.intrinsics import ROS_DEFAULT_K, resolve_intrinsics, tum_camera_of
+from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, resolve_camera
 from g3t_ros.io.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
@@ -72,8 +75,6 @@ class BagSource:
 
     def __init__(self, path: str | pathlib.Path, *, topics: BagTopics = TUM_TOPICS, assoc_tol_s: float = 0.02,
                  accel_window_s: float = 0.05, intrinsics="auto", gt_max_gap_s: float = 0.05, horizon_s: float = 1.0) -> None:
-        from rosbags.highlevel import AnyReader
-
         self.path = pathlib.Path(path)
         self.topics = topics
         self.tol_ns = int(round(assoc_tol_s * 1e9))
@@ -81,20 +82,21 @@ class BagSource:
         self.gt_gap_ns = int(round(gt_max_gap_s * 1e9))
         self.horizon_ns = int(round(horizon_s * 1e9))
         self.stats = BagStats()
-        self._K_info: np.ndarray | None = None  # from the latest camera_info
+        self._K_info: tuple[np.ndarray, np.ndarray | None] | None = None  # K, distortion of the latest camera_info
         self._last_stamp = -1  # of the last frame yielded
-        if not self.path.exists():
-            raise SourceNotFoundError(f"bag not found: {self.path}")
         self._errors = _read_errors()
         self._intrinsics_spec = "auto" if intrinsics is None else intrinsics
-        self._override_K = None if self._intrinsics_spec in ("auto", "camera_info") else resolve_intrinsics(intrinsics, self.path)
-        if self.path.is_file() and self.path.suffix not in (".bag", ".mcap", ".db3"):
-            raise BagReadError(f"{self.path}: expected a ROS 1 .bag file, a ROS 2 bag folder or a .mcap/.db3 file")
-        try:
-            self._reader = AnyReader([self.path], default_typestore=typestore(ROS1 if self.path.suffix == ".bag" else ROS2))
-            self._reader.open()
-        except self._errors as err:
-            raise BagReadError(f"{self.path}: not a readable ROS 1 or ROS 2 bag ({_describe(err)})") from err
+        self._override = None  # (K, distortion) that replace camera_info
+        if isinstance(self._intrinsics_spec, str) and self._intrinsics_spec not in ("auto", "camera_info"):
+            camera = resolve_camera(self._intrinsics_spec)
+            self._override = (camera.K.copy(), camera.distortion_array)
+        elif not isinstance(self._intrinsics_spec, str):
+            K = np.asarray(intrinsics, dtype=np.float64)
+            if K.shape != (3, 3):
+                raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {K.shape}")
+            self._override = (K, None)
+        self._camera = camera_of_source(self.path) if self._intrinsics_spec == "auto" else None
+        self._reader = open_reader(self.path)
         self.stats.topics = {c.topic: c.msgtype for c in self._reader.connections}
         self._connections = self._select_connections()
 
@@ -140,7 +142,7 @@ class BagSource:
         depth_buf: deque = deque()  # (log_ns, stamp_ns, depth)
         imu_buf: deque = deque()  # (log_ns, stamp_ns, accel)
         tf_buf: deque = deque()  # (log_ns, stamp_ns, T_world_cam)
-        for conn, log_ns, raw in self._reader.messages(connections=wanted):
+        for conn, log_ns, raw in readahead.messages(self._reader, wanted):
             role = roles[conn.id]
             msg = self._reader.deserialize(raw, conn.msgtype)
             if role in ("rgb", "depth"):
@@ -184,15 +186,18 @@ class BagSource:
                 out.append((_stamp_ns(tf.header), pose_from_tq(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))))
         return out
 
-    def _camera_info_K(self, msg) -> np.ndarray:
+    def _camera_info_K(self, msg) -> tuple[np.ndarray, np.ndarray | None]:
+        """(K, distortion) of a camera_info, or of the bag's camera when it holds the ROS default."""
         K = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64).reshape(3, 3)
-        if self._intrinsics_spec == "auto" and np.allclose(K, ROS_DEFAULT_K):
-            camera = tum_camera_of(self.path)
-            if camera is not None:
-                if self._K_info is None:
-                    log.info("%s: camera_info holds the ROS default intrinsics; using the calibrated %s preset", self.path, camera)
-                return resolve_intrinsics(camera, self.path)
-        return K
+        if self._camera is not None and np.allclose(K, ROS_DEFAULT_K):
+            if self._K_info is None:
+                log.info("%s: camera_info holds the ROS default intrinsics; using the calibrated %s camera", self.path,
+                         self._camera.name)
+            return self._camera.K.copy(), self._camera.distortion_array
+        d = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=np.float64)
+        model = getattr(msg, "distortion_model", "")
+        distortion = d if d.size in (5, 8) and np.any(d) and model in ("plumb_bob", "rational_polynomial") else None
+        return K, distortion
 
     def _emit(self, ready, depth_buf, imu_buf, tf_buf) -> Iterator[Frame]:
         if not ready:
@@ -205,7 +210,7 @@ class BagSource:
         imu_values = np.array([s[2] for s in imu_buf], dtype=np.float64).reshape(-1, 3)[imu_order]
         poses = poses_at(_trajectory(tf_buf), [p[1] for p in ready], self.gt_gap_ns)
         match = nearest_within([p[1] for p in ready], depth_stamps[depth_order], self.tol_ns)
-        K = self._override_K if self._override_K is not None else self._K_info
+        K, distortion = self._override or self._K_info or (None, None)
         for (_, stamp, rgb), pose, j in zip(ready, poses, match):
             if stamp <= self._last_stamp:
                 self.stats.skipped_out_of_order += 1
@@ -220,7 +225,8 @@ class BagSource:
             mean, samples = accel_window(imu_stamps[imu_order], imu_values, stamp, self.half_window_ns)
             self.stats.frames += 1
             yield Frame(stamp_ns=stamp, rgb=rgb, depth=depth, accel=mean, accel_samples=samples,
-                        K=None if K is None else K.copy(), T_world_cam_gt=pose)
+                        K=None if K is None else K.copy(), distortion=None if distortion is None else distortion.copy(),
+                        T_world_cam_gt=pose)
 
 
 def _trajectory(tf_buf) -> Trajectory | None:
@@ -231,6 +237,30 @@ def _trajectory(tf_buf) -> Trajectory | None:
     stamps, poses = stamps[order], np.stack([tf_buf[i][2] for i in order])
     keep = np.concatenate([[True], np.diff(stamps) > 0])
     return Trajectory(stamps[keep], poses[keep])
+
+
+def open_reader(path: str | pathlib.Path):
+    """An open ``rosbags.highlevel.AnyReader`` of a ROS 1 .bag, a ROS 2 bag folder or a .mcap/.db3
+    file (typestore of its format for bags without message definitions).  Raises
+    SourceNotFoundError when it is missing and BagReadError when it is not a readable bag."""
+    from rosbags.highlevel import AnyReader
+
+    path = pathlib.Path(path)
+    if not path.exists():
+        raise SourceNotFoundError(f"bag not found: {path}")
+    if path.is_file() and path.suffix not in (".bag", ".mcap", ".db3"):
+        raise BagReadError(f"{path}: expected a ROS 1 .bag file, a ROS 2 bag folder or a .mcap/.db3 file")
+    try:
+        reader = AnyReader([path], default_typestore=typestore(bag_format(path)))
+        reader.open()
+    except _read_errors() as err:
+        raise BagReadError(f"{path}: not a readable ROS 1 or ROS 2 bag ({_describe(err)})") from err
+    return reader
+
+
+def bag_format(path: str | pathlib.Path) -> str:
+    """ROS1 for a .bag file, else ROS2 (a bag folder or a .mcap/.db3 file)."""
+    return ROS1 if pathlib.Path(path).suffix == ".bag" else ROS2
 
 
 def _describe(err: BaseException) -> str:

@@ -1,7 +1,8 @@
 """``g3t convert-tum``: write a TUM RGB-D folder as a bag in the official TUM layout.
 
 Every colour and depth image at its own stamp (rgb8 and 32FC1 metres, depth 0 -> NaN), a
-camera_info with the calibrated intrinsics beside each, every accelerometer sample on /imu,
+camera_info with the calibrated intrinsics and lens distortion beside each, every accelerometer
+sample on /imu,
 every ground-truth pose on /tf (/world -> /kinect).  Messages are written in stamp order.
 """
 from __future__ import annotations
@@ -58,7 +59,8 @@ def convert_tum_folder(folder: str | pathlib.Path, out: str | pathlib.Path, fmt:
                     log.warning("skipped %s image (%s)", kind, err)
                     continue
                 (writer.write_rgb if kind == "rgb" else writer.write_depth)(stamp, image)
-                writer.write_camera_info(stamp, tum.K, image.shape[1], image.shape[0], depth=kind == "depth")
+                writer.write_camera_info(stamp, tum.K, image.shape[1], image.shape[0], depth=kind == "depth",
+                                         distortion=tum.distortion)
             elif kind == "imu":
                 writer.write_imu(stamp, value)
             else:

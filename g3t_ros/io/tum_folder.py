@@ -21,7 +21,7 @@ import numpy as np
 from g3t_ros.frame import Frame
 from g3t_ros.io.association import accel_window, nearest_within, poses_at
 from g3t_ros.io.errors import SourceNotFoundError, TumFormatError
-from g3t_ros.io.intrinsics import resolve_intrinsics
+from g3t_ros.io.cameras import camera_or_default, resolve_camera
 from g3t_ros.io.trajectory import Trajectory, read_tum_trajectory, seconds_to_ns
 
 log = logging.getLogger(__name__)
@@ -101,6 +101,7 @@ class TumFolder:
     accel: np.ndarray  # (M, 3) m/s^2, accelerometer axes
     groundtruth: Trajectory | None
     K: np.ndarray
+    distortion: np.ndarray | None  # (5,) of the colour images, None for pinhole images
     skipped_lines: dict[str, int] = field(default_factory=dict)
     skipped_frames: int = 0
 
@@ -109,7 +110,8 @@ class TumFolder:
 
     @classmethod
     def open(cls, path: str | pathlib.Path, *, intrinsics=None) -> TumFolder:
-        """Parse the text files.  ``intrinsics``: (3, 3) K, a preset name, or None (guess from the path)."""
+        """Parse the text files.  ``intrinsics``: a (3, 3) pinhole K, a camera preset name, or None
+        (the folder's camera: its camera.yaml, or the camera its name names)."""
         path = pathlib.Path(path)
         if not path.is_dir():
             raise SourceNotFoundError(f"TUM folder not found: {path}")
@@ -141,7 +143,7 @@ class TumFolder:
             accel_stamps_ns=np.asarray(accel_stamps, dtype=np.int64),
             accel=np.asarray(accel_rows, dtype=np.float64).reshape(-1, 3),
             groundtruth=groundtruth,
-            K=resolve_intrinsics(intrinsics, path),
+            **_camera_fields(intrinsics, path),
             skipped_lines=skipped,
         )
 
@@ -165,16 +167,29 @@ class TumFolder:
             mean, samples = accel_window(self.accel_stamps_ns, self.accel, int(stamp), half_window_ns)
             yield Frame(
                 stamp_ns=int(stamp), rgb=rgb, depth=depth, accel=mean, accel_samples=samples,
-                K=self.K.copy(), T_world_cam_gt=poses[i],
+                K=self.K.copy(), distortion=None if self.distortion is None else self.distortion.copy(),
+                T_world_cam_gt=poses[i],
             )
+
+
+def _camera_fields(intrinsics, path: pathlib.Path) -> dict:
+    """K and distortion of a folder's frames from the ``intrinsics`` argument (see ``open``)."""
+    if intrinsics is None or isinstance(intrinsics, str):
+        camera = camera_or_default(path) if intrinsics is None else resolve_camera(intrinsics)
+        return {"K": camera.K.copy(), "distortion": camera.distortion_array}
+    K = np.asarray(intrinsics, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {K.shape}")
+    return {"K": K, "distortion": None}
 
 
 def read_tum_folder(path: str | pathlib.Path, *, assoc_tol_s: float = 0.02, accel_window_s: float = 0.05,
                     intrinsics=None, gt_max_gap_s: float = 0.05) -> Iterator[Frame]:
     """Frames of a TUM RGB-D folder in stamp order (see the module docstring for conventions).
 
-    intrinsics: (3, 3) K, 'freiburg1'/'freiburg2'/'freiburg3', or None = guess the camera from
-    the folder name (freiburg1 with a warning when the name says nothing).  Raises
+    intrinsics: a (3, 3) pinhole K, a camera preset name ('freiburg1', ...), or None = the
+    folder's camera (``g3t_ros.io.cameras.camera_of_source``; freiburg1 with a warning when
+    nothing names one), whose lens distortion the frames carry.  Raises
     SourceNotFoundError / TumFormatError at once (not at the first ``next``).
     """
     folder = TumFolder.open(path, intrinsics=intrinsics)

@@ -245,7 +245,7 @@ class DurableState:
 
 
 # ---------------------------------------------------------------------- inference side
-_FRAME_FIELDS = ("rgb", "depth", "accel", "accel_samples", "K", "T_world_cam_gt")
+_FRAME_FIELDS = ("rgb", "depth", "accel", "accel_samples", "K", "distortion", "T_world_cam_gt")
 
 
 def save_resume_point(path: str | pathlib.Path, next_chunk_id: int, keyframes: list) -> None:

@@ -1,6 +1,8 @@
-"""Keyframe selection: every k-th frame of a stream whose stamps strictly increase."""
+"""Keyframe selection by time or by count from a stream whose stamps strictly increase, and the
+compressed archive of keyframes that loop chunks are built from."""
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -9,17 +11,25 @@ from g3t_ros.frame import Frame
 
 log = logging.getLogger(__name__)
 
+KEYFRAME_INTERVAL_S = 0.15  # every 5th image of a 30 Hz stream (the paper's TUM keyframes), every 2nd at 10 Hz
+
 
 class KeyframeSelector:
-    """Selects every ``every``-th frame.  Frames whose stamp does not increase (duplicates,
+    """Selects a keyframe whenever ``interval_s`` seconds of stamps have passed since the last one
+    (``every`` = 0), or every ``every``-th frame (``every`` >= 1).  By time, one default suits a
+    30 Hz stream and a subsampled folder alike.  Frames whose stamp does not increase (duplicates,
     out-of-order delivery) are rejected, logged and counted in ``skipped_stamps``."""
 
-    def __init__(self, every: int = 5):
-        if every < 1:
-            raise ValueError(f"keyframe_every must be >= 1, got {every}")
-        self.every = every
+    def __init__(self, every: int = 0, interval_s: float = KEYFRAME_INTERVAL_S):
+        if every < 0:
+            raise ValueError(f"keyframe_every must be >= 0 (0: by keyframe_interval_s), got {every}")
+        if every == 0 and interval_s < 0:
+            raise ValueError(f"keyframe_interval_s must be >= 0, got {interval_s}")
+        self.every = int(every)
+        self.interval_ns = int(round(interval_s * 1e9))
         self._count = 0
         self._last_stamp_ns: int | None = None
+        self._last_keyframe_ns: int | None = None
         self.skipped_stamps = 0
 
     def accept(self, frame: Frame) -> bool:
@@ -30,13 +40,18 @@ class KeyframeSelector:
                         frame.stamp_ns, self._last_stamp_ns, self.skipped_stamps)
             return False
         self._last_stamp_ns = frame.stamp_ns
-        is_keyframe = self._count % self.every == 0
-        self._count += 1
+        if self.every:
+            is_keyframe = self._count % self.every == 0
+            self._count += 1
+        else:
+            is_keyframe = self._last_keyframe_ns is None or frame.stamp_ns - self._last_keyframe_ns >= self.interval_ns
+        if is_keyframe:
+            self._last_keyframe_ns = frame.stamp_ns
         return is_keyframe
 
     def reset(self) -> None:
         self._count = 0
-        self._last_stamp_ns = None
+        self._last_stamp_ns = self._last_keyframe_ns = None
 
 
 class KeyframeArchive:
@@ -88,8 +103,8 @@ class KeyframeArchive:
             scaled = np.nan_to_num(frame.depth * self.DEPTH_SCALE, nan=0.0, posinf=0.0, neginf=0.0)
             scaled[(scaled < 0) | (scaled > 65535)] = 0
             depth_lz4 = (frame.depth.shape, lz4.frame.compress(np.round(scaled).astype(np.uint16).tobytes()))
-        self._store[index] = (frame.stamp_ns, rgb_jpeg, depth_lz4, frame.accel, frame.accel_samples,
-                              frame.K, frame.T_world_cam_gt)
+        others = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame) if f.name not in ("rgb", "depth")}
+        self._store[index] = (frame.stamp_ns, rgb_jpeg, depth_lz4, others)
         self._nbytes += _entry_bytes(self._store[index])
         thinned: list[int] = []
         while self.max_bytes and self._nbytes > self.max_bytes and self._thin(index, thinned):
@@ -132,13 +147,13 @@ class KeyframeArchive:
     def get(self, index: int) -> Frame:
         import lz4.frame
 
-        stamp_ns, _, depth_lz4, accel, samples, K, T_gt = self._store[index]
+        _, _, depth_lz4, others = self._store[index]
         depth = None
         if depth_lz4 is not None:
             shape, data = depth_lz4
             depth = np.frombuffer(lz4.frame.decompress(data), np.uint16).reshape(shape) / np.float32(self.DEPTH_SCALE)
             depth[depth == 0] = np.nan
-        return Frame(stamp_ns, self.rgb(index), depth, accel, samples, K, T_gt)
+        return Frame(rgb=self.rgb(index), depth=depth, **others)
 
     def clear(self) -> None:
         self._store.clear()

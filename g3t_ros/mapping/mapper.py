@@ -378,22 +378,26 @@ class Mapper:
         cid = self.store.preferred_holder(stamp)
         return cid, int(np.flatnonzero(self.store.chunks[cid].stamps == stamp)[0])
 
-    def trajectory(self) -> Trajectory:
+    def trajectory(self, poses: dict[int, np.ndarray] | None = None) -> Trajectory:
         """T_map_cam of every keyframe, one pose per unique source stamp, sorted by stamp.
 
         A frame held by several chunks takes its pose from the newest (highest id) sequential
         chunk holding it; from a loop chunk only when no sequential chunk holds it.  Poses are
-        rigid (scale removed; translations in map units).
+        rigid (scale removed; translations in map units).  ``poses``: chunk poses to place the
+        keyframes by instead of the optimised ``chunk_poses()`` (keyframes of chunks it lacks are
+        left out).
         """
         stamps = self.store.stamps()
         if stamps.size == 0:
             return Trajectory(np.zeros(0, np.int64), np.zeros((0, 4, 4)))
-        poses = self.chunk_poses()
-        T = []
+        poses = self.chunk_poses() if poses is None else poses
+        kept, T = [], []
         for stamp in stamps.tolist():
             cid, idx = self._holder(stamp)
-            T.append(poses[cid] @ self.store.chunks[cid].T_chunk_cam[idx])
-        return Trajectory(stamps, rigid_from_similarity(np.array(T)))
+            if cid in poses:
+                kept.append(stamp)
+                T.append(poses[cid] @ self.store.chunks[cid].T_chunk_cam[idx])
+        return Trajectory(np.array(kept, dtype=np.int64), rigid_from_similarity(np.array(T).reshape(-1, 4, 4)))
 
     def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         """The fused map in the map frame: (xyz float32 (M, 3), rgb uint8 (M, 3)), every chunk

@@ -139,6 +139,21 @@ def camera_info_to_K(msg) -> np.ndarray:
     return K
 
 
+PLUMB_BOB_MODELS = ("plumb_bob", "rational_polynomial")
+
+
+def camera_info_to_distortion(msg) -> np.ndarray | None:
+    """sensor_msgs/CameraInfo -> (5,) or (8,) OpenCV distortion, or None (none, or all zero);
+    MessageError for a model other than plumb_bob / rational_polynomial."""
+    d = np.asarray(msg.d, dtype=np.float64)
+    if d.size == 0 or not np.any(d):
+        return None
+    if msg.distortion_model not in PLUMB_BOB_MODELS or d.size not in (5, 8) or not np.all(np.isfinite(d)):
+        raise MessageError(f"camera_info distortion model {msg.distortion_model!r} with {d.size} coefficients is "
+                           f"not supported (plumb_bob, rational_polynomial)")
+    return d
+
+
 def imu_to_accel(msg) -> np.ndarray:
     """sensor_msgs/Imu -> (3,) float64 linear acceleration (specific force, m/s^2, IMU axes)."""
     a = msg.linear_acceleration

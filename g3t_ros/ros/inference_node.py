@@ -29,7 +29,6 @@ arrived after the last chunk and before a crash are lost, and loop detection sta
 """
 from __future__ import annotations
 
-import importlib
 import json
 import sys
 import threading
@@ -40,24 +39,16 @@ from collections import deque
 import numpy as np
 from rclpy.node import Node
 
-from g3t_ros.ros.runtime import CountingWarner, next_work_item, steady_clock
+from g3t_ros.counting import CountingWarner
+from g3t_ros.ros.runtime import next_work_item, steady_clock
 
 TUM_REMAPS = {"image": "/camera/rgb/image_color", "depth": "/camera/depth/image",
               "camera_info": "/camera/rgb/camera_info", "imu": "/imu"}
 STATUS_TOPIC = "/g3t/status"
+IMU_QOS_DEPTH = 500  # least IMU history: 1 s at 500 Hz (TUM's Kinect), so a busy executor loses none
 MAX_STAMP_AHEAD_NS = 60 * 1_000_000_000  # input stamps further ahead of the node clock are skipped
 RESUME_FILE = "inference_resume.npz"
 _FLUSH = object()
-
-
-def load_backend(name: str, params: dict):
-    """A registered backend name (rgbd, g3t, vggt) or ``package.module:Class``."""
-    from g3t_ros.backends import make_backend
-
-    if ":" not in name:
-        return make_backend(name, **params)
-    module_name, class_name = name.split(":", 1)
-    return getattr(importlib.import_module(module_name), class_name)(**params)
 
 
 class InferenceNode(Node):
@@ -69,6 +60,8 @@ class InferenceNode(Node):
         from std_msgs.msg import String
         from std_srvs.srv import Trigger
 
+        from g3t_ros.backends import make_backend
+        from g3t_ros.io.cameras import resolve_camera
         from g3t_ros.mapping.keyframes import KeyframeSelector
         from g3t_ros.mapping.loops import LoopConfig
         from g3t_ros.pipeline import InferencePipeline, PipelineConfig
@@ -78,19 +71,23 @@ class InferenceNode(Node):
 
         super().__init__("inference_node", **kwargs)
         p = self.p = declare(self, INFERENCE_PARAMS)
-        self._K_param = None
+        self._camera = resolve_camera(p["camera"]) if p["camera"] else None
+        self._K_param = self._camera.K.copy() if self._camera is not None else None
+        self._distortion_param = self._camera.distortion_array if self._camera is not None else None
         if p["intrinsics"] != [0.0] * 4:
             fx, fy, cx, cy = p["intrinsics"]
             self._K_param = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         # The node selects keyframes itself (so non-keyframes are never decoded); the pipeline
         # then takes every frame it is given.
-        config = PipelineConfig(chunk_size=p["chunk_size"], overlap=p["overlap"], keyframe_every=1, loops=p["loops"],
+        config = PipelineConfig(chunk_size=p["chunk_size"], overlap=p["overlap"], keyframe_every=1,  # chosen here
+                                min_chunk_fraction=p["min_chunk_fraction"], loops=p["loops"],
                                 loop_chunk_size=p["loop_chunk_size"], archive_max_mb=p["archive_max_mb"],
                                 loop=LoopConfig(min_gap_keyframes=p["loop_min_gap_keyframes"],
                                                 similarity_threshold=p["loop_similarity_threshold"]))
-        self.pipeline = InferencePipeline(load_backend(p["backend"], json.loads(p["backend_params"])), config)
+        self.pipeline = InferencePipeline(make_backend(p["backend"], camera=self._camera,
+                                                       **json.loads(p["backend_params"])), config)
         self._resume_path = self._resume(p["state_dir"])
-        self._selector = KeyframeSelector(p["keyframe_every"])
+        self._selector = KeyframeSelector(p["keyframe_every"], p["keyframe_interval_s"])
         self.counters = {"images_received": 0, "images_undecodable": 0, "size_changes": 0, "no_intrinsics": 0,
                          "depth_received": 0, "depth_undecodable": 0, "depth_size_mismatch": 0, "imu_received": 0,
                          "camera_info_invalid": 0, "frames_queued": 0, "frames_dropped": 0, "frames_processed": 0,
@@ -106,6 +103,7 @@ class InferenceNode(Node):
         self._running = True
         self._size_hw: tuple[int, int] | None = None
         self._K_info: np.ndarray | None = None
+        self._distortion_info: np.ndarray | None = None
         self._K_info_size: tuple[int, int] | None = None
         self._last_gravity_stamp = -1
         self._last_stamp = {"depth": -1, "imu": -1}  # newest accepted stamp per stream
@@ -118,7 +116,7 @@ class InferenceNode(Node):
         # Created in this order so that the executor serves IMU, camera_info and depth before the
         # colour images waiting for them.
         if p["use_imu"]:
-            imu_qos = input_qos(p["input_qos"], max(p["input_qos_depth"], 50))
+            imu_qos = input_qos(p["input_qos"], max(p["input_qos_depth"], IMU_QOS_DEPTH))
             self.create_subscription(Imu, "imu", self._on_imu, imu_qos, event_callbacks=self._input_events("imu"))
         if self._K_param is None:  # with intrinsics set, camera_info would be ignored anyway
             self.create_subscription(CameraInfo, "camera_info", self._on_camera_info, qos,
@@ -150,7 +148,7 @@ class InferenceNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"backend {p['backend']}, chunks of {p['chunk_size']} keyframes (overlap {p['overlap']}), keyframe every "
-            f"{p['keyframe_every']} images, loops {'on' if p['loops'] else 'off'}, input QoS {p['input_qos']}, "
+            f"{p['keyframe_every'] or p['keyframe_interval_s']} {'images' if p['keyframe_every'] else 's'}, loops {'on' if p['loops'] else 'off'}, input QoS {p['input_qos']}, "
             f"transport stride {p['transport_stride']}")
 
     def _input_events(self, name: str):
@@ -291,10 +289,10 @@ class InferenceNode(Node):
             self._release()
 
     def _on_camera_info(self, msg) -> None:
-        from g3t_ros.ros.convert import MessageError, camera_info_to_K
+        from g3t_ros.ros.convert import MessageError, camera_info_to_distortion, camera_info_to_K
 
         try:
-            K = camera_info_to_K(msg)
+            K, distortion = camera_info_to_K(msg), camera_info_to_distortion(msg)
         except MessageError as exc:
             with self._lock:
                 self._skip("camera_info_invalid", f"camera_info ignored: {exc}")
@@ -305,7 +303,7 @@ class InferenceNode(Node):
                 self._skip("camera_info_invalid", f"camera_info is for {size_hw[1]}x{size_hw[0]} images, the stream "
                                                   f"is {self._size_hw[1]}x{self._size_hw[0]}: ignored")
                 return
-            self._K_info, self._K_info_size = K, size_hw
+            self._K_info, self._distortion_info, self._K_info_size = K, distortion, size_hw
 
     def _on_pairing_timer(self) -> None:
         """Release timed-out pairings; publish the status when input arrived since the last one
@@ -395,8 +393,9 @@ class InferenceNode(Node):
                                         f"{self.resolve_topic_name('camera_info')} and parameter intrinsics unset")
             return None
         depth = self._decode_depth(paired.depth, size_hw, paired.stamp_ns) if paired.depth is not None else None
+        distortion = self._distortion_param if self._K_param is not None else self._distortion_info
         return Frame(stamp_ns=paired.stamp_ns, rgb=rgb, depth=depth, accel=paired.accel,
-                     accel_samples=paired.accel_samples, K=K)
+                     accel_samples=paired.accel_samples, K=K, distortion=distortion)
 
     def _intrinsics(self, size_hw):
         if self._K_param is not None:

@@ -55,6 +55,18 @@ def _intrinsics(v):
     return "needs fx, fy > 0 (or all zeros to use camera_info)"
 
 
+def _camera(v):
+    from g3t_ros.io.cameras import resolve_camera
+
+    if not v:
+        return None
+    try:
+        resolve_camera(v)
+    except ValueError as exc:
+        return str(exc)
+    return None
+
+
 def _non_empty(v):
     return None if v.strip() else "must not be empty"
 
@@ -69,7 +81,13 @@ INFERENCE_PARAMS: tuple[Param, ...] = (
           '{"checkpoint": "/path/model.pt", "device": "cuda"}.', _json_object),
     Param("chunk_size", 25, "Keyframes per sequential chunk.", _at_least(2)),
     Param("overlap", 7, "Keyframes shared by consecutive chunks (used to align them).", _at_least(1)),
-    Param("keyframe_every", 5, "Use every k-th image as a keyframe; the others are not decoded.", _at_least(1)),
+    Param("keyframe_every", 0, "Use every k-th image as a keyframe (0: one whenever keyframe_interval_s of stamps "
+          "passed); the others are not decoded.", _non_negative),
+    Param("keyframe_interval_s", 0.15, "With keyframe_every 0: seconds of image stamps between keyframes (every 5th "
+          "image at 30 Hz, every 2nd at 10 Hz).", _non_negative),
+    Param("min_chunk_fraction", 0.3, "A sequential chunk with fewer than ceil(this x chunk_size) keyframes left "
+          "(keyframes without depth / intrinsics, or that the backend cannot track, are left out) is skipped and "
+          "counted.", lambda v: None if 0.0 <= v <= 1.0 else "must be in [0, 1]"),
     Param("loops", True, "Detect loops and predict loop chunks."),
     Param("loop_chunk_size", 3, "Keyframes taken around each end of a detected loop.", _at_least(1)),
     Param("loop_min_gap_keyframes", 30, "Minimum keyframe distance between the two ends of a loop.", _at_least(1)),
@@ -83,19 +101,25 @@ INFERENCE_PARAMS: tuple[Param, ...] = (
           "reliable (keep last: the oldest unread sample is overwritten when the node falls behind) or lossless "
           "(reliable + keep all: a reliable publisher such as the bag player waits for the node).",
           _one_of(*QOS_CHOICES)),
-    Param("input_qos_depth", 10, "History depth of the sensor_data / reliable input subscriptions (IMU: at least 50).",
+    Param("input_qos_depth", 10, "History depth of the sensor_data / reliable input subscriptions (IMU: at least 500, "
+          "1 s at 500 Hz).",
           _at_least(1)),
     Param("depth_tolerance_s", 0.02, "Largest |depth stamp - image stamp| for a depth image to pair with a colour image.",
           _non_negative),
     Param("imu_window_s", 0.05, "Accelerometer samples within +- this window of the image stamp are averaged.",
           _positive),
-    Param("pairing_timeout_s", 0.5, "Wall-clock seconds an image waits for its depth / IMU before it is used "
-          "without them (counted).", _positive),
+    Param("pairing_timeout_s", 0.5, "An image waits for its depth / IMU as long as those streams deliver (their "
+          "stamps decide); once a stream has been quiet for this many wall-clock seconds, the image is used without "
+          "it (counted).", _positive),
     Param("flush_quiet_s", 0.3, "`~/flush` first waits until no input arrived for this many seconds (at most "
           "pairing_timeout_s), so that messages still in flight complete the pending images; 0 = flush at once "
           "(a caller that knows every message arrived, as `g3t replay` does).", _non_negative),
-    Param("intrinsics", [0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels; all zeros = take K "
-          "from `camera_info`.", _intrinsics),
+    Param("camera", "", "Camera preset (freiburg1, freiburg2, freiburg3, g3t_synth) or the path of a camera.yaml: "
+          "its intrinsics (unless `intrinsics` is set), lens distortion, accelerometer mounting and rolling shutter "
+          "for the backend (unless backend_params sets them). Empty: K and distortion from `camera_info`.",
+          _camera),
+    Param("intrinsics", [0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels (pinhole); all zeros = "
+          "from `camera` or `camera_info`.", _intrinsics),
     Param("require_intrinsics", True, "Skip (and count) images while no intrinsics are known.", None),
     Param("queue_size", 40, "Bounded keyframe queue between the callbacks and the worker thread; when full the "
           "oldest queued keyframe is dropped and counted.", _at_least(1)),

@@ -9,8 +9,8 @@ topic to ``DIR/recording/`` (ROS 2 bag, MCAP storage: open it in Foxglove), flus
 chunk, calls the mapper's ``~/save_map`` (``DIR/map.ply``, ``trajectory.txt``, ``chunks.json``,
 ``state/``), and when the bag carries ground truth (TUM ``/tf`` world -> kinect) or
 ``--groundtruth`` is given writes ``groundtruth.txt``, the metrics and ``report.md`` with figures.
-Node logs: ``DIR/logs/``.  The replay's processes run Fast DDS writers with a 50 ms heartbeat
-(``FASTDDS_PROFILE``) unless ``FASTDDS_DEFAULT_PROFILES_FILE`` names the user's own profiles.
+Node logs: ``DIR/logs/``.  The replay's processes use g3t_ros's Fast DDS profile
+(``g3t_ros.ros.dds_profile``) unless the user has their own.
 """
 from __future__ import annotations
 
@@ -24,23 +24,6 @@ import sys
 import threading
 import time
 
-
-# Fast DDS repairs a lost sample of a reliable topic when the writer's next periodic heartbeat
-# (default every 3 s) makes the reader ask for it again, and delivers nothing after it meanwhile:
-# one image fragment or IMU sample lost in a burst of 1 MB images stalled the replay for up to
-# 3 s.  The replay's processes use writers that send a heartbeat every 50 ms instead.
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
-<dds xmlns="http://www.eprosima.com">
-  <profiles>
-    <data_writer profile_name="g3t_replay_writer" is_default_profile="true">
-      <times>
-        <heartbeat_period><sec>0</sec><nanosec>50000000</nanosec></heartbeat_period>
-      </times>
-    </data_writer>
-  </profiles>
-</dds>
-"""
-FASTDDS_PROFILE_VARS = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
 
 OUTPUTS = ("trajectory.txt", "map.ply", "chunks.json", "state", "recording", "metrics.json", "logs", "report.md")
 
@@ -59,11 +42,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=0.0,
                         help="playback rate as a multiple of real time; 0 (default) = as fast as the pipeline keeps up")
     parser.add_argument("--no-loops", action="store_true", help="disable loop detection")
-    parser.add_argument("--keyframe-every", type=int, default=5, help="keyframe every k-th image (default 5)")
+    parser.add_argument("--keyframe-every", type=int, default=0,
+                        help="keyframe every k-th image (default 0: by --keyframe-interval)")
+    parser.add_argument("--keyframe-interval", type=float, default=0.15,
+                        help="seconds of image stamps between keyframes (default 0.15: every 5th image at 30 Hz)")
     parser.add_argument("--transport-stride", type=int, default=4, help="pixel stride of chunk messages (default 4)")
+    parser.add_argument("--camera", help="camera preset or camera.yaml (default: a camera.yaml beside the bag, or "
+                                         "the preset the bag's name names, e.g. freiburg1; else camera_info)")
     parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
-                        help="override the camera intrinsics (default: camera_info, or the calibrated TUM "
-                             "preset when the bag name names a freiburg camera)")
+                        help="override the camera intrinsics (pinhole)")
     parser.add_argument("--groundtruth", type=pathlib.Path, help="TUM-format ground truth (default: the bag's /tf)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds (default 1800)")
 
@@ -74,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = replay(args.bag, args.out, backend=args.backend, backend_params=args.backend_params, mode=args.mode,
                         rate=args.rate, loops=not args.no_loops, keyframe_every=args.keyframe_every,
-                        transport_stride=args.transport_stride, intrinsics=args.intrinsics,
+                        keyframe_interval_s=args.keyframe_interval,
+                        transport_stride=args.transport_stride, camera=args.camera, intrinsics=args.intrinsics,
                         groundtruth=args.groundtruth, timeout_s=args.timeout)
     except (InputError, ReplayError, ValueError, TimeoutError, OSError) as exc:
         print(f"g3t replay: error: {exc}", file=sys.stderr)
@@ -84,23 +72,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- node processes
-
-def use_replay_dds_profile() -> str | None:
-    """Make this process and the node processes it starts use FASTDDS_PROFILE (see above), unless
-    the user named a Fast DDS profiles file; call before this process's first rclpy.init (Fast
-    DDS reads the file once per process).  Returns the file used, None when the user's is kept."""
-    import tempfile
-
-    if any(os.environ.get(name) for name in FASTDDS_PROFILE_VARS):
-        return None
-    path = pathlib.Path(tempfile.gettempdir()) / f"g3t_ros_fastdds_{os.getuid()}.xml"
-    if not path.exists() or path.read_text() != FASTDDS_PROFILE:
-        staging = path.with_name(f"{path.name}.{os.getpid()}")
-        staging.write_text(FASTDDS_PROFILE)
-        os.replace(staging, path)  # atomic: a concurrent replay never reads half a file
-    os.environ["FASTDDS_DEFAULT_PROFILES_FILE"] = str(path)
-    return str(path)
-
 
 def node_command(node: str, params: dict) -> list[str]:
     cmd = [sys.executable, "-m", f"g3t_ros.ros.{node}", "--ros-args"]
@@ -236,7 +207,8 @@ def _call(node, service: str, procs, timeout_s: float, watch: _Watch) -> str:
 
 
 def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode: str = "auto", rate: float = 0.0,
-           loops: bool = True, keyframe_every: int = 5, transport_stride: int = 4, intrinsics=None,
+           loops: bool = True, keyframe_every: int = 0, keyframe_interval_s: float = 0.15, transport_stride: int = 4,
+           camera: str | None = None, intrinsics=None,
            groundtruth=None, timeout_s: float = 1800.0, log=print, extra_inference_params: dict | None = None) -> dict:
     """Run the whole replay (see the module docstring); returns the metrics dict also written to
     ``out/metrics.json``.  Raises InputError for a bad bag, ReplayError when a node fails."""
@@ -244,6 +216,8 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
     from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
+    from g3t_ros.io.cameras import camera_spec_of_source
+    from g3t_ros.ros.dds_profile import use_default_profile
     from g3t_ros.ros.inference_node import TUM_REMAPS
     from g3t_ros.ros.player import BagPlayer
     from g3t_ros.ros.recorder import TopicRecorder
@@ -255,18 +229,20 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
         raise ValueError(f"{out} holds the output of an earlier run ({', '.join(clash)}); choose another --out")
     (out / "logs").mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    if intrinsics is None:
-        K = bag_intrinsics(bag)  # also validates the bag before any process starts
+    camera = camera or camera_spec_of_source(bag)
+    K = bag_intrinsics(bag)  # also validates the bag before any process starts
+    if intrinsics is None and camera is None:
         intrinsics = [0.0] * 4 if K is None else [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
     inference_params = {"use_sim_time": True, "backend": backend, "backend_params": backend_params,
-                        "loops": loops, "keyframe_every": keyframe_every, "transport_stride": transport_stride,
-                        "input_qos": "lossless", "intrinsics": list(intrinsics),
+                        "loops": loops, "keyframe_every": keyframe_every, "keyframe_interval_s": keyframe_interval_s,
+                        "transport_stride": transport_stride,
+                        "input_qos": "lossless", "camera": camera or "", "intrinsics": list(intrinsics or [0.0] * 4),
                         # the player delivers every stream: wait for it; flush is called once
                         # the node has received every played message
                         "pairing_timeout_s": 10.0, "flush_quiet_s": 0.0}
     inference_params.update(extra_inference_params or {})
     mapper_params = {"use_sim_time": True, "mode": mode, "save_dir": str(out.resolve())}
-    use_replay_dds_profile()
+    use_default_profile()  # for this process and the node processes (before rclpy.init)
     procs = [NodeProcess("mapper_node", mapper_params, out / "logs"),
              NodeProcess("inference_node", inference_params, out / "logs")]
     rclpy.init()
@@ -286,7 +262,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                     and all(node.count_publishers(t) > 0 for t in ("/g3t/chunk/info", "/g3t/chunk/poses", "/g3t/map")),
                     procs, 60, "the nodes to start")
         inputs = [t for name, t in TUM_REMAPS.items() if t in player.topics
-                  and not (name == "camera_info" and any(intrinsics))]  # not subscribed with intrinsics set
+                  and not (name == "camera_info" and (camera or any(intrinsics or [])))]  # not subscribed then
         player.wait_for_subscribers(inputs)
         log(f"replaying {bag.name} ({player.duration_s:.1f} s, topics {', '.join(inputs)}) "
             f"{'as fast as the pipeline keeps up' if rate == 0 else f'at {rate:g}x'}")

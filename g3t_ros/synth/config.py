@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from g3t_ros.io.intrinsics import TUM_INTRINSICS
+from g3t_ros.io.cameras import TUM_INTRINSICS
 
 FR1_SIZE = (640, 480)  # width, height of the TUM freiburg1 calibration
 MAX_BOXES = 40  # 6 room faces + 6 per box must fit the renderer's uint8 face ids

@@ -3,17 +3,22 @@
 Layout (as the TUM benchmark's downloads): rgb/<stamp>.png (8-bit colour), depth/<stamp>.png
 (uint16, 5000 = 1 m, 0 = no reading), rgb.txt and depth.txt ('timestamp filename'),
 accelerometer.txt ('timestamp ax ay az', m/s^2), groundtruth.txt ('timestamp tx ty tz qx qy
-qz qw', the colour camera's optical centre in the z-up world).  Stamps are written with 6
+qz qw', the colour camera's optical centre in the z-up world), and camera.yaml, the renderer's
+camera (``g3t_ros.io.cameras``: its intrinsics, no lens distortion, the accelerometer's true
+mounting, a global shutter), which the readers of the folder and of a bag beside it take.  Stamps are written with 6
 decimals, exact because synthetic stamps are whole microseconds.
 """
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import cv2
 import numpy as np
 
+from g3t_ros.geometry.rotations import quat_xyzw_from_R
+from g3t_ros.io.cameras import CAMERA_FILE, CAMERAS, write_camera_file
 from g3t_ros.io.trajectory import write_tum_trajectory
 
 DEPTH_SCALE = 5000.0  # TUM depth PNG units per metre
@@ -74,4 +79,7 @@ def write_tum_folder(seq, out_dir: str | pathlib.Path, source: str | None = None
                 [f"{stamp_str(int(s))} {a[0]:.6f} {a[1]:.6f} {a[2]:.6f}" for s, a in zip(seq.accel_stamps_ns, seq.accel)])
     write_tum_trajectory(folder / "groundtruth.txt", seq.gt_stamps_ns, seq.gt_T_world_cam,
                          header=f"ground truth trajectory, file: '{source}'")
+    camera = dataclasses.replace(CAMERAS["g3t_synth"], K=seq.config.intrinsics,
+                                 R_cam_imu=tuple(quat_xyzw_from_R(seq.R_cam_imu).tolist()))
+    write_camera_file(folder / CAMERA_FILE, camera)
     return folder
