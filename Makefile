@@ -1,4 +1,4 @@
-# The front door of g3t_ros.  `make demo` runs the main job, `make test` the whole suite.
+# The front door of g3t_ros.  `make demo` runs the main job, `make test` the linter and the whole suite.
 # Both create .venv/ at the repository root when it is missing or out of date.
 PYTHON ?= python3
 VENV := .venv
@@ -19,6 +19,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $(STAMP)
 
 test: $(STAMP)
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 

@@ -6,9 +6,11 @@ nanoseconds of the source image; depth in metres with NaN where there is no read
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+
+from g3t_ros.features import OrbExtractor, OrbFeatures
 
 
 @dataclass
@@ -26,6 +28,8 @@ class Frame:
     distortion: (5,) float64 lens distortion of ``rgb`` (OpenCV plumb-bob k1, k2, p1, p2, k3; the
                 depth is registered to the distorted image); None when the images are pinhole.
     T_world_cam_gt: (4, 4) float64 ground-truth camera-to-world pose (optical centre), if known.
+    orb_features: not an input: the keyframe's ORB features (``g3t_ros.features``) once extracted,
+                shared by its consumers; ``dataclasses.replace`` drops them.
     """
 
     stamp_ns: int
@@ -36,7 +40,15 @@ class Frame:
     K: np.ndarray | None = None
     distortion: np.ndarray | None = None
     T_world_cam_gt: np.ndarray | None = None
+    orb_features: OrbFeatures | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def size_hw(self) -> tuple[int, int]:
         return int(self.rgb.shape[0]), int(self.rgb.shape[1])
+
+    def orb(self, extractor: OrbExtractor) -> OrbFeatures:
+        """The ORB features this frame carries (a backend's ``prepare`` may have extracted them from
+        the image it tracks), else those of ``rgb`` as delivered, extracted now and kept."""
+        if self.orb_features is None:
+            self.orb_features = extractor.of_rgb(self.rgb)
+        return self.orb_features

@@ -10,10 +10,11 @@ then e.g. ``ros2 bag play <tum bag> --clock`` and watch /g3t/map in RViz (fixed 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+
+from launch import LaunchDescription
 
 TOPICS = {
     "image": "/camera/rgb/image_color",

@@ -2,7 +2,8 @@
 
 Every ROS process started by the suite keeps DDS on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=
 LOCALHOST) and gets a ROS_DOMAIN_ID of its own, so tests cannot hear each other.  This is set
-here, for the tests only; the nodes never force it on users.
+here, for the tests only; the nodes never force it on users.  numpy runs without huge-page
+advice, as in g3t_ros executables (g3t_ros.allocator).
 """
 from __future__ import annotations
 
@@ -12,8 +13,11 @@ import pathlib
 
 import pytest
 
+from g3t_ros.allocator import ordinary_pages
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_STATIC_PEERS", None)
+ordinary_pages()  # the suite handles chunk-sized arrays as the executables do (and so do its children)
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
 SHARED = REPO_ROOT.parent / "shared"

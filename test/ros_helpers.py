@@ -7,11 +7,11 @@ can predict.
 """
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import signal
 import subprocess
-import json
 import time
 
 import numpy as np
@@ -94,7 +94,7 @@ def stop_node(proc: subprocess.Popen, timeout: float = 10.0) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
-            raise AssertionError(f"node {proc.args[2]} did not exit within {timeout} s of SIGINT")
+            raise AssertionError(f"node {proc.args[2]} did not exit within {timeout} s of SIGINT") from None
     return proc.returncode
 
 

@@ -67,9 +67,9 @@ def test_no_associated_pairs_is_a_clear_error(files, tmp_path, capsys):
 
 def test_map_metrics_after_the_trajectory_alignment(files, tmp_path, capsys):
     """A map given in the estimate's frame is moved by S_gt_est before ACC/COMP/NC."""
+    from g3t_ros.eval.align import apply_similarity
     from g3t_ros.io.ply import write_ply
     from g3t_ros.io.trajectory import read_tum_trajectory
-    from g3t_ros.eval.align import apply_similarity
 
     _, gt = files
     g = read_tum_trajectory(gt)

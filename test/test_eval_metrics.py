@@ -6,8 +6,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from g3t_ros.eval.align import align_trajectories, apply_similarity
-from g3t_ros.eval.metrics import (EvalError, associate, compare_trajectories, evaluate_trajectories,
-                                  rotation_accuracy, rotation_error_deg)
+from g3t_ros.eval.metrics import (
+    EvalError,
+    associate,
+    compare_trajectories,
+    evaluate_trajectories,
+    rotation_accuracy,
+    rotation_error_deg,
+)
 from g3t_ros.io.trajectory import Trajectory
 
 
@@ -91,7 +97,8 @@ def test_ape_rotation_is_rms_of_known_angles():
     axes = np.random.default_rng(3).normal(size=(4, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
     est = Trajectory(gt.stamps_ns, gt.T_world_cam.copy())
-    est.T_world_cam[:, :3, :3] = Rotation.from_rotvec(np.radians(angles)[:, None] * axes).as_matrix() @ gt.T_world_cam[:, :3, :3]
+    R_err = Rotation.from_rotvec(np.radians(angles)[:, None] * axes).as_matrix()
+    est.T_world_cam[:, :3, :3] = R_err @ gt.T_world_cam[:, :3, :3]
     result = evaluate_trajectories(est, gt, align="sim3")  # positions are exact: alignment is identity
     assert result["APE_t"] < 1e-9
     assert result["APE_R"] == pytest.approx(np.sqrt(np.mean(angles**2)), rel=1e-9)

@@ -58,7 +58,8 @@ def test_report_writes_figures_summary_and_metrics(tmp_path, capsys):
         image = matplotlib.image.imread(run / name)
         assert image.ndim == 3 and image.shape[0] > 400 and image.shape[1] > 400, name
     saved = json.loads((run / "eval.json").read_text())
-    expected = evaluate_trajectories(read_tum_trajectory(run / "trajectory.txt"), read_tum_trajectory(run / "groundtruth.txt"))
+    expected = evaluate_trajectories(read_tum_trajectory(run / "trajectory.txt"),
+                                     read_tum_trajectory(run / "groundtruth.txt"))
     assert saved["APE_t"] == pytest.approx(expected["APE_t"], rel=1e-12) and saved["APE_t"] > 0.01
     # the map is the true floor seen through the estimate's similarity, but the alignment also
     # absorbs the trajectory's mean vertical drift (+0.1 m), which moves the aligned floor 0.1 m down

@@ -7,8 +7,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.geometry import (InsufficientPointsError, ShapeMismatchError, Sim3, SimY3, align_pointmaps,
-                              procrustes, rotation_error_deg)
+from g3t_ros.geometry import (
+    InsufficientPointsError,
+    ShapeMismatchError,
+    Sim3,
+    SimY3,
+    align_pointmaps,
+    procrustes,
+    rotation_error_deg,
+)
 
 T_SIM3 = Sim3(Rotation.from_rotvec([0.3, -0.4, 0.2]).as_matrix(), np.array([0.5, -0.3, 1.2]), 1.6)
 T_SIMY3 = SimY3(0.8, np.array([-0.4, 0.2, 0.6]), 0.7).to_sim3()

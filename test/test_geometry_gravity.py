@@ -7,9 +7,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.geometry import (DegenerateInputError, GeometryError, NonFiniteInputError, R_grav_cam_from_down,
-                              R_grav_cam_from_up, ShapeMismatchError, roll_pitch_of, rot_y, rotation_error_deg,
-                              up_from_accel)
+from g3t_ros.geometry import (
+    DegenerateInputError,
+    GeometryError,
+    NonFiniteInputError,
+    R_grav_cam_from_down,
+    R_grav_cam_from_up,
+    ShapeMismatchError,
+    roll_pitch_of,
+    rot_y,
+    rotation_error_deg,
+    up_from_accel,
+)
 from g3t_ros.io.trajectory import interpolate_poses, read_tum_trajectory, seconds_to_ns
 
 

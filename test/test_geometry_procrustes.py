@@ -7,8 +7,18 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.geometry import (DegenerateInputError, GeometryError, InsufficientPointsError, NonFiniteInputError,
-                              ShapeMismatchError, Sim3, SimY3, ga_procrustes, procrustes, rotation_error_deg)
+from g3t_ros.geometry import (
+    DegenerateInputError,
+    GeometryError,
+    InsufficientPointsError,
+    NonFiniteInputError,
+    ShapeMismatchError,
+    Sim3,
+    SimY3,
+    ga_procrustes,
+    procrustes,
+    rotation_error_deg,
+)
 
 
 def random_sim3(rng) -> Sim3:

@@ -13,9 +13,9 @@ from g3t_ros.cli import main
 from g3t_ros.io.bag_layout import IMAGE, ROS1, ROS2, BagTopics, typestore
 from g3t_ros.io.bag_writer import TumBagWriter
 from g3t_ros.io.bags import BagSource, read_bag
+from g3t_ros.io.cameras import ROS_DEFAULT_K, TUM_INTRINSICS
 from g3t_ros.io.convert import convert_tum_folder
 from g3t_ros.io.errors import BagReadError, BagWriteError, MissingTopicsError, UnsupportedEncodingError
-from g3t_ros.io.cameras import ROS_DEFAULT_K, TUM_INTRINSICS
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.tum_folder import read_tum_folder
 
@@ -70,7 +70,8 @@ def test_written_layout_is_the_official_tum_one(variant, bags):
         types = {c.topic: c.msgtype for c in reader.connections}
         assert types == {
             "/camera/rgb/image_color": IMAGE, "/camera/depth/image": IMAGE,
-            "/camera/rgb/camera_info": "sensor_msgs/msg/CameraInfo", "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
+            "/camera/rgb/camera_info": "sensor_msgs/msg/CameraInfo",
+                         "/camera/depth/camera_info": "sensor_msgs/msg/CameraInfo",
             "/imu": "sensor_msgs/msg/Imu", "/tf": "tf/msg/tfMessage" if fmt == ROS1 else "tf2_msgs/msg/TFMessage",
         }
         seen = set()
@@ -95,7 +96,8 @@ def test_written_layout_is_the_official_tum_one(variant, bags):
                 np.testing.assert_array_equal(np.reshape(K, (3, 3)), TUM_INTRINSICS["freiburg1"])
                 assert (msg.width, msg.height) == (640, 480)
             elif conn.topic == "/imu":
-                assert 9.0 < np.linalg.norm([msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z]) < 10.6
+                assert 9.0 < np.linalg.norm([msg.linear_acceleration.x, msg.linear_acceleration.y,
+                                             msg.linear_acceleration.z]) < 10.6
                 assert msg.orientation_covariance[0] == -1
         assert len(seen) == 6
     if variant == "ros1-bz2":
@@ -115,7 +117,8 @@ def test_round_trip_full_sequence_ros1(tum_rpy, tmp_path):
 
 
 def test_official_default_camera_info_is_replaced_by_the_calibration(tum_rpy, tmp_path):
-    bag = convert_tum_folder(tum_rpy, tmp_path / "rgbd_dataset_freiburg3_test", ROS2, intrinsics=ROS_DEFAULT_K, max_frames=2)
+    bag = convert_tum_folder(tum_rpy, tmp_path / "rgbd_dataset_freiburg3_test", ROS2, intrinsics=ROS_DEFAULT_K,
+                             max_frames=2)
     np.testing.assert_array_equal(next(read_bag(bag)).K, TUM_INTRINSICS["freiburg3"])
     np.testing.assert_array_equal(next(read_bag(bag, intrinsics="camera_info")).K, ROS_DEFAULT_K)
     np.testing.assert_array_equal(next(read_bag(bag, intrinsics="freiburg2")).K, TUM_INTRINSICS["freiburg2"])
@@ -133,7 +136,8 @@ def test_custom_topics_and_missing_optional_streams(tmp_path):
     assert [f.stamp_ns for f in frames] == [1_000_000_000, 1_100_000_000, 1_200_000_000]
     np.testing.assert_array_equal(frames[2].rgb, rgb + 2)
     assert all(f.depth is None and f.accel is None and f.K is None and f.T_world_cam_gt is None for f in frames)
-    with pytest.raises(MissingTopicsError, match=r"no colour image topic /camera/rgb/image_color; the bag has: /cam/image \(sensor_msgs/msg/Image\)"):
+    with pytest.raises(MissingTopicsError, match=r"no colour image topic /camera/rgb/image_color; the bag has: "
+                                                 r"/cam/image \(sensor_msgs/msg/Image\)"):
         read_bag(tmp_path / "custom")
 
 
@@ -276,7 +280,8 @@ def test_ros2_messages_deserialize_with_rclpy(bags):
     from rosbags.highlevel import AnyReader
     from sensor_msgs.msg import CameraInfo, Image, Imu
 
-    ros_types = {"/camera/rgb/image_color": Image, "/camera/depth/image": Image, "/camera/rgb/camera_info": CameraInfo, "/imu": Imu}
+    ros_types = {"/camera/rgb/image_color": Image, "/camera/depth/image": Image,
+                 "/camera/rgb/camera_info": CameraInfo, "/imu": Imu}
     seen = {}
     with AnyReader([bags["ros2-sqlite3"]]) as reader:
         for conn, _, raw in reader.messages([c for c in reader.connections if c.topic in ros_types]):
@@ -284,21 +289,10 @@ def test_ros2_messages_deserialize_with_rclpy(bags):
             if len(seen) == len(ros_types):
                 break
     rgb, depth = seen["/camera/rgb/image_color"], seen["/camera/depth/image"]
-    assert (rgb.encoding, rgb.width, rgb.height, rgb.step, rgb.header.frame_id) == ("rgb8", 640, 480, 1920, "openni_rgb_optical_frame")
+    assert (rgb.encoding, rgb.width, rgb.height, rgb.step) == ("rgb8", 640, 480, 1920)
+    assert rgb.header.frame_id == "openni_rgb_optical_frame"
     assert rgb.header.stamp.sec == 1305031229 and rgb.header.stamp.nanosec == 528748000
     assert depth.encoding == "32FC1" and len(depth.data) == 640 * 480 * 4
     np.testing.assert_array_equal(np.reshape(seen["/camera/rgb/camera_info"].k, (3, 3)), TUM_INTRINSICS["freiburg1"])
     a = seen["/imu"].linear_acceleration
     assert 9.0 < np.linalg.norm([a.x, a.y, a.z]) < 10.6
-
-
-def test_topic_options_for_command_lines():
-    import argparse
-
-    from g3t_ros.io.bag_layout import TUM_TOPICS, add_topic_arguments, topics_from_args
-
-    parser = argparse.ArgumentParser()
-    add_topic_arguments(parser)
-    assert topics_from_args(parser.parse_args([])) == TUM_TOPICS
-    topics = topics_from_args(parser.parse_args(["--rgb-topic", "/cam/image", "--imu-topic", "", "--camera-frame", "base"]))
-    assert (topics.rgb, topics.imu, topics.camera_frame, topics.depth) == ("/cam/image", "", "base", TUM_TOPICS.depth)

@@ -129,7 +129,8 @@ def test_ros1_conversion_keeps_every_message_byte_for_byte(tum_bz2_bag, tmp_path
     source.close()
     assert chunks and all(c.decompressor is decompressors[compression] for c in chunks)
     d = stats.decompressed
-    assert d.chunks == len(chunk_positions(tum_bz2_bag)) and d.payload_bytes > 3 * d.compressed_bytes and d.cpu_seconds > 0
+    assert d.chunks == len(chunk_positions(tum_bz2_bag)) and d.payload_bytes > 3 * d.compressed_bytes
+    assert d.cpu_seconds > 0
     assert stats.message_bytes == sum(len(m[3]) for m in original) and stats.seconds > 0
     assert "MB/s" in stats.summary(out) and "floor" in stats.summary(out)
 
@@ -160,8 +161,9 @@ def test_ros2_conversion_leaves_out_a_topic_whose_type_differs_in_ros2(tmp_path)
         header=types["std_msgs/msg/Header"](seq=0, stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=0),
                                             frame_id="/world"),
         ns="n", id=1, type=2, action=0,
-        pose=types["geometry_msgs/msg/Pose"](position=types["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
-                                             orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+        pose=types["geometry_msgs/msg/Pose"](
+            position=types["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+            orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
         scale=types["geometry_msgs/msg/Vector3"](x=1.0, y=1.0, z=1.0),
         color=types["std_msgs/msg/ColorRGBA"](r=1.0, g=0.0, b=0.0, a=1.0),
         lifetime=types["builtin_interfaces/msg/Duration"](sec=0, nanosec=0), frame_locked=False,
@@ -177,14 +179,17 @@ def test_ros2_conversion_leaves_out_a_topic_whose_type_differs_in_ros2(tmp_path)
             angular_velocity=marker.scale, angular_velocity_covariance=np.zeros(9),
             linear_acceleration=marker.scale, linear_acceleration_covariance=np.zeros(9)), "sensor_msgs/msg/Imu"))
     stats = convert_bag(src, tmp_path / "markers_ros2", fmt=ROS2)
-    assert list(stats.skipped_topics) == ["/cortex_marker"] and "differs between ROS 1 and ROS 2" in stats.skipped_topics["/cortex_marker"]
-    assert [m[:3] for m in plain_messages(tmp_path / "markers_ros2")] == [("/imu", "sensor_msgs/msg/Imu", 1_000_000_001)]
+    assert list(stats.skipped_topics) == ["/cortex_marker"]
+    assert "differs between ROS 1 and ROS 2" in stats.skipped_topics["/cortex_marker"]
+    kept = [m[:3] for m in plain_messages(tmp_path / "markers_ros2")]
+    assert kept == [("/imu", "sensor_msgs/msg/Imu", 1_000_000_001)]
     assert "left out /cortex_marker" in stats.summary(tmp_path / "markers_ros2")
 
 
 @pytest.mark.parametrize("argv, message", [
     (["--compression", "zstd"], "a ros1 bag holds none or lz4 compression, not zstd (zstd needs --format ros2)"),
-    (["--format", "ros2", "--compression", "lz4"], "a ros2 bag holds none or zstd compression, not lz4 (lz4 needs --format ros1)"),
+    (["--format", "ros2", "--compression", "lz4"],
+     "a ros2 bag holds none or zstd compression, not lz4 (lz4 needs --format ros1)"),
 ])
 def test_cli_refuses_a_compression_the_format_cannot_hold(tum_bz2_bag, tmp_path, capsys, argv, message):
     out = tmp_path / ("out" if "ros2" in argv else "out.bag")
@@ -236,7 +241,8 @@ def corrupt_chunk(tum_bz2_bag, tmp_path, index: int = 3):
 def test_a_corrupt_bz2_chunk_is_one_clear_bag_read_error(tum_bz2_bag, tmp_path):
     broken, pos = corrupt_chunk(tum_bz2_bag, tmp_path)
     selection = BagSelection(broken)
-    with pytest.raises(BagReadError, match=rf"bag unreadable after \d+ messages \(chunk at byte {pos} does not decompress"):
+    with pytest.raises(BagReadError, match=rf"bag unreadable after \d+ messages \(chunk at byte {pos} does not "
+                                           rf"decompress"):
         list(selection.messages())
     selection.close()
     with pytest.raises(BagReadError, match=f"chunk at byte {pos} does not decompress"):
@@ -273,7 +279,8 @@ def test_selection_checks_topics_start_and_duration(tum_bz2_bag):
     selection = BagSelection(tum_bz2_bag, topics=[TUM_TOPICS.rgb], start_s=offset_s, duration_s=0.25)
     start = selection.reader.start_time + round(offset_s * 1e9)
     got = [(c.topic, t) for c, t, _ in selection.messages()]
-    assert got == [(topic, t) for topic, _, t, _ in plain_messages(tum_bz2_bag, [TUM_TOPICS.rgb], start, start + 250_000_000)]
+    window = plain_messages(tum_bz2_bag, [TUM_TOPICS.rgb], start, start + 250_000_000)
+    assert got == [(topic, t) for topic, _, t, _ in window]
     assert [t for _, t in got][:2] == rgb[2:4] and selection.seconds == pytest.approx(0.25)
     assert [(c.topic, t) for c, t, _ in selection.messages()] == got  # again: a second pass (--loop)
     selection.close()

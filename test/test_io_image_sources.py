@@ -3,7 +3,6 @@ and ``g3t map`` over them with the g3t backend (tiny random weights) as the publ
 runs: every frame used, gravity-aligned (Sim_y(3)) chunks, map.ply + trajectory.txt + report."""
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import shutil
@@ -13,14 +12,13 @@ import numpy as np
 import pytest
 import torch
 
-from g3t_ros.eval import report
+from g3t_ros.cli import build_parser
+from g3t_ros.cli import main as g3t
 from g3t_ros.io.errors import MediaError, SourceNotFoundError
 from g3t_ros.io.image_sources import read_image_folder, read_rgb, read_video
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.trajectory import read_tum_trajectory, seconds_to_ns
-from g3t_ros.mapping import offline
 from g3t_ros.model.factory import build_model
-from g3t_ros.pipeline import PipelineConfig
 
 FPS = 10.0
 
@@ -91,17 +89,20 @@ def test_bad_media(media, tmp_path, caplog):
 
 
 def run_map(sequence, out, *extra) -> int:
-    parser = argparse.ArgumentParser()
-    offline.add_arguments(parser)
-    return offline.run(parser.parse_args([str(sequence), "--out", str(out), *map(str, extra)]))
+    return g3t(["map", str(sequence), "--out", str(out), *map(str, extra)])
 
 
 def test_map_defaults_for_media_are_g3t_long():
-    parser = argparse.ArgumentParser()
-    offline.add_arguments(parser)
-    args = parser.parse_args(["clip.mp4", "--out", "x"])
-    assert (args.chunk_size, args.overlap, args.backend, args.keyframe_every, args.every) == (25, 7, None, None, None)
-    assert PipelineConfig().loop_chunk_size == 3
+    from g3t_ros.cli.map import configs
+
+    args = build_parser().parse_args(["map", "clip.mp4", "--out", "x"])
+    choice, pipeline, _ = configs(args, media=True)
+    assert (choice.backend, pipeline.chunk_size, pipeline.overlap, pipeline.loop_chunk_size) == ("g3t", 25, 7, 3)
+    assert (pipeline.keyframe_every, args.every) == (1, None)  # every frame read (a video's every 5th)
+    assert configs(args, media=False)[0].backend == "rgbd"
+    args = build_parser().parse_args(["map", "clip.mp4", "--out", "x", "--backend", "vggt", "--keyframe-every", "2"])
+    choice, pipeline, _ = configs(args, media=True)
+    assert (choice.backend, pipeline.keyframe_every) == ("vggt", 2)
 
 
 @pytest.mark.parametrize("source, extra, keyframes", [("named", (), 12), ("video", ("--every", "2"), 6)])
@@ -117,9 +118,7 @@ def test_map_over_images_and_video(media, tmp_path, source, extra, keyframes):
     traj = read_tum_trajectory(out / "trajectory.txt")
     assert len(traj.stamps_ns) == keyframes
     assert (out / "map.ply").is_file()
-    parser = argparse.ArgumentParser()
-    report.add_arguments(parser)
-    assert report.run(parser.parse_args([str(out)])) == 0
+    assert g3t(["report", str(out)]) == 0
     assert (out / "report.md").is_file()
 
 

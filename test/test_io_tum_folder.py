@@ -84,7 +84,8 @@ def test_optional_files_may_be_absent(tmp_path):
         (folder / name).unlink()
     frames = list(read_tum_folder(folder, intrinsics=np.eye(3)))
     assert len(frames) == 3
-    assert all(f.depth is None and f.accel is None and f.accel_samples is None and f.T_world_cam_gt is None for f in frames)
+    assert all(f.depth is None and f.accel is None and f.accel_samples is None for f in frames)
+    assert all(f.T_world_cam_gt is None for f in frames)
 
 
 def test_malformed_lines_are_skipped_counted_and_logged(tmp_path, caplog):

@@ -10,15 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
 from g3t_ros.eval.metrics import evaluate_trajectories
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
 
-from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
-
 PERTURB = dict(noise=0.005, scale=0.01, tilt_deg=2.0, drift_yaw_deg=2.0, drift_t=0.02)
 # the per-frame tilts leave residuals of up to 0.2 m at 6 m: a wider Huber band, no inlier floor
-CONFIG = dict(align_stride=1, align_min_points=100, fix_scale=False, align_huber_delta=0.3,
+CONFIG = dict(align_stride=1, align_min_points=100, fix_scale="false", align_huber_delta=0.3,
               align_min_inlier_fraction=0.05)
 
 
@@ -36,7 +35,8 @@ def test_gravity_mode_has_a_third_of_the_vertical_drift_of_sim3_and_no_worse_ape
             ev = evaluate_trajectories(mapper.trajectory(), gt, align="simy3")
             figures[mode].append((ev["APE_t"], ev["delta_y"]))
     ga, sim3 = np.mean(figures["ga"], axis=0), np.mean(figures["sim3"], axis=0)
-    print(f"mean over 4 draws: ga APE_t {ga[0]:.3f} delta_y {ga[1]:.3f}; sim3 APE_t {sim3[0]:.3f} delta_y {sim3[1]:.3f}")
+    print(f"mean over 4 draws: ga APE_t {ga[0]:.3f} delta_y {ga[1]:.3f}; sim3 APE_t {sim3[0]:.3f} delta_y "
+          f"{sim3[1]:.3f}")
     assert ga[1] <= sim3[1] / 3, (ga, sim3)
     assert ga[0] <= sim3[0], (ga, sim3)
 

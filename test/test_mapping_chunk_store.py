@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
 from g3t_ros.eval.metrics import evaluate_trajectories
 from g3t_ros.mapping.chunk_store import ChunkStore, StoredChunk
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
-
-from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
 H, W = 20, 24  # align grid of the synthetic chunks: 480 pixels a frame
 
@@ -97,7 +96,7 @@ def test_old_loop_chunks_keep_no_copies_of_frames_sequential_chunks_hold():
 
 # ---------------------------------------------------------------- the mapper with a thinned store
 
-CFG = dict(align_stride=1, align_min_points=100, fix_scale=False, loop_kernel_param=3.0)
+CFG = dict(align_stride=1, align_min_points=100, fix_scale="false", loop_kernel_param=3.0)
 PERTURB = dict(noise=0.005, scale=0.01, drift_yaw_deg=3.0, drift_t=0.05)
 
 

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
 from g3t_ros.eval.metrics import evaluate_trajectories
 from g3t_ros.io.ply import read_ply
@@ -13,8 +14,6 @@ from g3t_ros.io.trajectory import read_tum_trajectory
 from g3t_ros.mapping.frames import R_MAP_GRAV
 from g3t_ros.mapping.map_assembly import MapAssembly, pack_xyzrgb
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
-
-from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
 CFG = dict(align_stride=1, align_min_points=100)
 PERTURB = dict(noise=0.005, scale=0.01, drift_yaw_deg=3.0, drift_t=0.05)
@@ -67,7 +66,7 @@ def test_gravity_mode_keeps_roll_and_pitch_zero_under_tilted_measurements(scene)
 def test_perturbed_chunks_stay_close_in_both_modes(scene):
     gt = scene.gt_map_trajectory()
     for mode in ("ga", "sim3"):
-        mapper, reports = _run(scene.chunks(PERTURB, seed=1), mode=mode, fix_scale=False)
+        mapper, reports = _run(scene.chunks(PERTURB, seed=1), mode=mode, fix_scale="false")
         assert all(r.accepted for r in reports) and mapper.group == ("simy3" if mode == "ga" else "sim3")
         ev = evaluate_trajectories(mapper.trajectory(), gt, align="simy3")
         assert ev["APE_t"] < 0.15, (mode, ev["APE_t"])
@@ -151,7 +150,7 @@ def test_loop_closure_halves_the_error_and_a_false_loop_does_not_wreck_it(loop_s
 
     def ape(loops):
         # Cauchy at 3 sigma: at the default 1 sigma the true loop is down-weighted too (APE_t 0.100 -> 0.090 only)
-        mapper, reports = _run(chunks + loops, fix_scale=False, loop_kernel_param=3.0)
+        mapper, reports = _run(chunks + loops, fix_scale="false", loop_kernel_param=3.0)
         for r in reports[len(chunks):]:
             assert r.accepted and r.optimized == "batch" and len(r.edges) >= 2
         return evaluate_trajectories(mapper.trajectory(), gt, align="simy3")["APE_t"], mapper
@@ -184,8 +183,8 @@ def test_map_assembly_bounds_points_by_the_voxel_grid():
 
 def test_save_load_gives_the_same_poses_and_continues(scene, tmp_path):
     chunks = scene.chunks(PERTURB, seed=2)
-    full, _ = _run(chunks, fix_scale=False)
-    half, _ = _run(chunks[:3], fix_scale=False)
+    full, _ = _run(chunks, fix_scale="false")
+    half, _ = _run(chunks[:3], fix_scale="false")
     half.save(tmp_path / "state")
     half.save(tmp_path / "state")  # overwriting is atomic too
     assert sorted(p.name for p in tmp_path.iterdir()) == ["state"]
@@ -222,7 +221,12 @@ def test_config_round_trip_and_unknown_keys():
         MapperConfig(mode="se3")
     with pytest.raises(ValueError):
         MapperConfig(loop_kernel="l2")
-    assert [MapperConfig(fix_scale=v).fix_scale for v in ("auto", "true", "False")] == [None, True, False]
+    assert [MapperConfig(fix_scale=v).fixed_scale for v in ("auto", "true", "false")] == [None, True, False]
+    with pytest.raises(ValueError) as err:  # every bad value in one error
+        MapperConfig(fix_scale="yes", voxel_size=0, align_min_points=2.5)
+    assert all(f"{name}=" in str(err.value) for name in ("fix_scale", "voxel_size", "align_min_points"))
+    saved_before = dict(cfg.to_dict(), fix_scale=False)  # a state saved when fix_scale was a bool
+    assert MapperConfig.from_dict(saved_before).fix_scale == "false"
 
 
 def test_insert_skips_occupied_voxels():

@@ -13,7 +13,12 @@ from g3t_ros.cli import build_parser, main
 def test_map_parser_takes_the_documented_options(tmp_path):
     args = build_parser().parse_args(["map", "seq", "--out", str(tmp_path), "--backend", "rgbd", "--mode", "sim3",
                                       "--no-loops", "--chunk-size", "20", "--overlap", "5", "--keyframe-every", "2"])
-    assert (args.mode, args.no_loops, args.chunk_size, args.overlap, args.keyframe_every) == ("sim3", True, 20, 5, 2)
+    assert (args.mode, args.loops, args.chunk_size, args.overlap, args.keyframe_every) == ("sim3", False, 20, 5, 2)
+    from g3t_ros.cli.map import configs
+
+    choice, pipeline, mapper = configs(args, media=False)
+    assert (choice.backend, mapper.mode, pipeline.loops, pipeline.chunk_size, pipeline.keyframe_every) == \
+        ("rgbd", "sim3", False, 20, 2)
 
 
 def test_map_missing_sequence_is_a_clean_error(tmp_path, capsys):
@@ -24,7 +29,7 @@ def test_map_missing_sequence_is_a_clean_error(tmp_path, capsys):
 
 def test_backend_params_take_json_or_the_calibrate_imu_snippet(tmp_path):
     from g3t_ros.backends.calibrate import ImuCalibration
-    from g3t_ros.mapping.offline import parse_backend_params
+    from g3t_ros.backends.choice import parse_backend_params
 
     assert parse_backend_params('{"gravity_window_s": 1e-3}') == {"gravity_window_s": 1e-3}
     R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 90 deg about z
@@ -36,7 +41,7 @@ def test_backend_params_take_json_or_the_calibrate_imu_snippet(tmp_path):
     assert parse_backend_params(snippet.read_text()) == params  # the standard output of calibrate-imu
     assert parse_backend_params(json.dumps({"name": "x" * 300})) == {"name": "x" * 300}  # no file name
     for bad in ("[1, 2]", "{not json: [}"):
-        with pytest.raises(ValueError, match="--backend-params"):
+        with pytest.raises(ValueError, match="backend params"):
             parse_backend_params(bad)
 
 

@@ -3,7 +3,6 @@ conversion, output ranges, frame-permutation symmetry, Procrustes-RANSAC, prepro
 Pose decoding: test_model_poses.py; checkpoint forms: test_model_checkpoints.py."""
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
 
@@ -12,6 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from g3t_ros.cli import main as g3t_command
 from g3t_ros.geometry import rotation_error_deg
 from g3t_ros.model import convert, gravity_ransac
 from g3t_ros.model.checkpoint import CheckpointError, load_checkpoint, load_state_dict_strict
@@ -108,9 +108,7 @@ def test_convert_cli_slices_the_camera_head(tmp_path):
     state = vggt.state_dict()
     state["track_head.tracker.query_ref_token"] = torch.zeros(1, 2, 1, 8)  # dropped, not an error
     torch.save(state, src)
-    parser = argparse.ArgumentParser()
-    convert.add_arguments(parser)
-    assert convert.run(parser.parse_args([str(src), str(dst), "--size", "tiny"])) == 0
+    assert g3t_command(["convert-vggt", str(src), str(dst), "--size", "tiny"]) == 0
     g3t = build_model("g3t", "tiny", init="empty")
     assert load_checkpoint(g3t, dst).loaded == len(g3t.state_dict())
     from safetensors import safe_open
@@ -133,9 +131,10 @@ def test_convert_cli_slices_the_camera_head(tmp_path):
     a = g3t.local_camera_head.trunk[0].attn.qkv.weight
     b = g3t.global_camera_head.trunk[0].attn.qkv.weight
     assert torch.equal(a, b) and a.data_ptr() != b.data_ptr()  # equal values, separate storage
-    torch.testing.assert_close(g3t.aggregator.frame_blocks[1].mlp.fc1.weight, vggt.aggregator.frame_blocks[1].mlp.fc1.weight)
-    parser_args = parser.parse_args([str(dst), str(tmp_path / "again.pt"), "--size", "tiny"])
-    assert convert.run(parser_args) == 2  # a G3T checkpoint is not a VGGT one
+    torch.testing.assert_close(g3t.aggregator.frame_blocks[1].mlp.fc1.weight,
+                               vggt.aggregator.frame_blocks[1].mlp.fc1.weight)
+    assert g3t_command(["convert-vggt", str(dst), str(tmp_path / "again.pt"), "--size",
+                        "tiny"]) == 2  # a G3T checkpoint is not a VGGT one
 
 
 # -- outputs ----------------------------------------------------------------------------------
@@ -172,7 +171,8 @@ def test_output_names_shapes_and_ranges(g3t_tiny):
         out = vggt(images)
     assert tuple(out["pose_enc"].shape) == (1, 3, 9) and bool((out["pose_enc"][..., 7:] >= 0).all())
     T = invert_rigid(vggt_T_cam_world(out["pose_enc"][0].numpy()))
-    np.testing.assert_allclose(np.einsum("nji,njk->nik", T[:, :3, :3], T[:, :3, :3]), np.repeat(np.eye(3)[None], 3, 0), atol=1e-9)
+    RtR = np.einsum("nji,njk->nik", T[:, :3, :3], T[:, :3, :3])
+    np.testing.assert_allclose(RtR, np.repeat(np.eye(3)[None], 3, 0), atol=1e-9)
 
 
 def test_camera_heads_activations_as_published():
@@ -249,14 +249,13 @@ def test_gravity_procrustes_cli(tmp_path, capsys):
     Q, cq, P, cp = _corrupted_pointmaps(rng, R, n=2)
     np.savez(tmp_path / "g3t.npz", points=Q, conf=cq)
     np.savez(tmp_path / "vggt.npz", points=P, conf=cp)
-    parser = argparse.ArgumentParser()
-    gravity_ransac.add_arguments(parser)
-    args = parser.parse_args([str(tmp_path / "g3t.npz"), str(tmp_path / "vggt.npz"), "--iterations", "500", "--json"])
-    assert gravity_ransac.run(args) == 0
+    assert g3t_command(["gravity-procrustes", str(tmp_path / "g3t.npz"), str(tmp_path / "vggt.npz"), "--iterations",
+                        "500",
+                "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert rotation_error_deg(np.array(out["R_grav_cam"]), R) < 0.5
     (tmp_path / "bad.npz").write_bytes(b"nope")
-    assert gravity_ransac.run(parser.parse_args([str(tmp_path / "bad.npz"), str(tmp_path / "vggt.npz")])) == 2
+    assert g3t_command(["gravity-procrustes", str(tmp_path / "bad.npz"), str(tmp_path / "vggt.npz")]) == 2
 
 
 # -- preprocessing ----------------------------------------------------------------------------

@@ -43,7 +43,8 @@ FORMS = {
     "folder-model.pt": lambda d, m: _hf_folder(d / "snapshot", m, "model.pt"),
     "file.safetensors": lambda d, m: (save_file(m.state_dict(), str(d / "g3t.safetensors")), d / "g3t.safetensors")[1],
     "pt-bare": lambda d, m: (torch.save(m.state_dict(), d / "g3t.pt"), d / "g3t.pt")[1],
-    "pth-under-model": lambda d, m: (torch.save({"model": m.state_dict(), "epoch": 3}, d / "g3t.pth"), d / "g3t.pth")[1],
+    "pth-under-model": lambda d, m: (torch.save({"model": m.state_dict(), "epoch": 3}, d / "g3t.pth"),
+                                     d / "g3t.pth")[1],
     "bin-under-state_dict": lambda d, m: (torch.save({"state_dict": m.state_dict()}, d / "g3t.bin"), d / "g3t.bin")[1],
 }
 

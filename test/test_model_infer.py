@@ -3,7 +3,6 @@ names and shapes, agreement with the g3t backend's chunk for the same images, .n
 as it is, the PLY, VGGT, and bad input."""
 from __future__ import annotations
 
-import argparse
 import shutil
 
 import numpy as np
@@ -11,10 +10,11 @@ import pytest
 import torch
 
 from g3t_ros.backends import make_backend
+from g3t_ros.cli import main as g3t
 from g3t_ros.io.image_sources import read_image_folder
 from g3t_ros.io.ply import read_ply
-from g3t_ros.model import infer
 from g3t_ros.model.factory import build_model
+from g3t_ros.model.infer import load_images
 
 S, H, W = 3, 392, 518  # TUM 640x480 -> 518x392
 
@@ -44,9 +44,7 @@ def checkpoints(tmp_path_factory):
 
 
 def run_infer(*argv) -> int:
-    parser = argparse.ArgumentParser()
-    infer.add_arguments(parser)
-    return infer.run(parser.parse_args([str(a) for a in argv]))
+    return g3t(["infer", *map(str, argv)])
 
 
 def test_infer_outputs_and_agreement_with_the_backend(images_dir, checkpoints, tmp_path):
@@ -77,7 +75,7 @@ def test_infer_outputs_and_agreement_with_the_backend(images_dir, checkpoints, t
 
 
 def test_infer_takes_npy_as_it_is_and_vggt(images_dir, checkpoints, tmp_path):
-    images, _ = infer.load_images(images_dir)
+    images, _ = load_images(images_dir)
     np.save(tmp_path / "images.npy", images.astype(np.float64))
     for source, name in ((tmp_path / "images.npy", "npy.npz"), (images_dir, "dir.npz")):
         assert run_infer(checkpoints["g3t"], source, "--out", tmp_path / name, "--size", "tiny", "--device", "cpu") == 0

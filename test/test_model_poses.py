@@ -14,8 +14,15 @@ from g3t_ros.geometry import R_grav_cam_from_up
 from g3t_ros.model.checkpoint import load_state_dict_strict
 from g3t_ros.model.convert import GLOBAL_FROM_RELATIVE
 from g3t_ros.model.factory import build_model
-from g3t_ros.model.poses import (clamp_fov, g3t_poses, intrinsics_from_fov, invert_rigid, roll_pitch_only,
-                                 unproject_depth, vggt_T_cam_world)
+from g3t_ros.model.poses import (
+    clamp_fov,
+    g3t_poses,
+    intrinsics_from_fov,
+    invert_rigid,
+    roll_pitch_only,
+    unproject_depth,
+    vggt_T_cam_world,
+)
 
 H, W = 28, 42
 

@@ -1,5 +1,5 @@
-"""Process-wide settings: numpy huge pages (made on import, g3t_ros/__init__.py) and the malloc
-settings of g3t_ros executables (g3t_ros.allocator)."""
+"""Process-wide settings of g3t_ros executables (g3t_ros.allocator): numpy huge pages off and
+freed memory kept for reuse; the library itself changes nothing on import."""
 from __future__ import annotations
 
 import os
@@ -8,25 +8,50 @@ import sys
 
 import pytest
 
-PROBE = "import g3t_ros, numpy; print(numpy._core.multiarray._get_madvise_hugepage())"
+HUGEPAGES = "numpy._core.multiarray._get_madvise_hugepage()"
+PROBE = f"import sys, numpy; import g3t_ros.allocator as a; before = {HUGEPAGES}; " \
+        f"sys.argv[1] == 'tune' and a.tune_process(); print(before, {HUGEPAGES})"
 
 
-@pytest.mark.parametrize("user_value, expected", [(None, "False"), ("1", "True"), ("0", "False")])
-def test_numpy_huge_pages_are_off_unless_the_user_asks(user_value, expected):
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+def _env_without_hugepage_setting() -> dict:
+    return {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+
+
+def _probe(mode: str, env: dict) -> str:
+    return subprocess.run([sys.executable, "-c", PROBE, mode], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def test_importing_the_library_leaves_numpy_huge_pages_as_they_were():
+    assert _probe("import", _env_without_hugepage_setting()) == "True True"  # numpy's default
+
+
+@pytest.mark.parametrize("user_value, expected", [(None, "True False"), ("1", "True True"), ("0", "False False")])
+def test_executables_turn_numpy_huge_pages_off_unless_the_user_asks(user_value, expected):
+    env = _env_without_hugepage_setting()
     if user_value is not None:
         env["NUMPY_MADVISE_HUGEPAGE"] = user_value
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == expected
+    assert _probe("tune", env) == expected
 
 
-def test_child_processes_inherit_the_setting():
-    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
-    child = "import os, subprocess, sys; import g3t_ros; " \
-            "print(subprocess.run([sys.executable, '-c', 'import numpy; print(numpy._core.multiarray._get_madvise_hugepage())'], " \
+def test_child_processes_of_an_executable_inherit_the_setting():
+    child = "import subprocess, sys; from g3t_ros.allocator import ordinary_pages; ordinary_pages(); " \
+            f"print(subprocess.run([sys.executable, '-c', 'import numpy; print({HUGEPAGES})'], " \
             "capture_output=True, text=True).stdout.strip())"
-    out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", child], env=_env_without_hugepage_setting(), capture_output=True,
+                         text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_release_free_heap_returns_freed_memory_to_the_kernel():
+    code = ("import ctypes, numpy as np; from g3t_ros.allocator import keep_freed_memory, release_free_heap; "
+            "from g3t_ros.bench.soak import rss_mb; keep_freed_memory(); "
+            "blocks = [np.ones(2**20) for _ in range(20)]; del blocks; kept = rss_mb(); release_free_heap(); "
+            "print(kept - rss_mb())")
+    env = _env_without_malloc_settings()
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    # 20 freed 8 MiB blocks (168 MB, under the 256 MiB trim threshold) stay resident until trimmed
+    assert float(out.stdout) > 120, out.stdout
 
 
 FAULTS = """

@@ -67,11 +67,10 @@ def node_diagnostics(array_msg) -> dict | None:
 
 
 def test_overload_keeps_memory_bounded_counts_drops_and_keeps_the_newest(ros_env, tmp_path):
+    import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import Image
     from std_msgs.msg import String
-
-    import rclpy
 
     from g3t_ros.ros.convert import numpy_to_image
     from g3t_ros.ros.runtime import reliable_qos
@@ -101,10 +100,14 @@ def test_overload_keeps_memory_bounded_counts_drops_and_keeps_the_newest(ros_env
             if k % 10 == 0:
                 rss.append((time.monotonic() - start, vm_rss_mb(proc.pid)))
             # pace at RATE_HZ while serving our subscriptions
-            rh.spin_until(node, lambda: time.monotonic() - start >= (k + 1) / RATE_HZ, 5, "pacing", [proc])
+            due = start + (k + 1) / RATE_HZ
+            rh.spin_until(node, lambda: time.monotonic() >= due, 5, "pacing", [proc])  # noqa: B023 (called here)
         burst_s = time.monotonic() - start
-        rh.spin_until(node, lambda: bool(statuses) and (s := json.loads(statuses[-1].data))["images_received"] == n_images
-                      and s["queue_length"] == 0 and not s["busy"], 30, "the node to drain its queue", [proc])
+        def drained() -> bool:
+            s = json.loads(statuses[-1].data) if statuses else {}
+            return s.get("images_received") == n_images and s["queue_length"] == 0 and not s["busy"]
+
+        rh.spin_until(node, drained, 30, "the node to drain its queue", [proc])
         rh.spin_for(node, 1.2)  # one more diagnostics period
         final = json.loads(statuses[-1].data)
     finally:
@@ -129,7 +132,8 @@ def test_overload_keeps_memory_bounded_counts_drops_and_keeps_the_newest(ros_env
     depths = [int(d["queue_length"]) for d in samples]
     assert max(depths) <= QUEUE_SIZE and max(depths) == QUEUE_SIZE, depths
     for d in samples:
-        in_flight = int(d["frames_queued"]) - int(d["frames_processed"]) - int(d["frames_dropped"]) - int(d["queue_length"])
+        in_flight = (int(d["frames_queued"]) - int(d["frames_processed"]) - int(d["frames_dropped"])
+                     - int(d["queue_length"]))
         assert in_flight in (0, 1), d
         assert int(d["queue_size"]) == QUEUE_SIZE
     last = samples[-1]

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
-
 import ros_helpers as rh
+
 from g3t_ros.mapping.durable import DurableState, load_chunk, save_chunk
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
 from g3t_ros.mapping.persistence import MapperStateError
@@ -186,8 +186,8 @@ def exact_frames(n: int):
 
 @pytest.mark.parametrize("keyframe_every", [1, 3])
 def test_a_resumed_pipeline_continues_the_chunks_of_a_stopped_one(tmp_path, keyframe_every):
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
-    from g3t_ros.mapping.durable import load_resume_point, save_resume_point
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
+    from g3t_ros.inference.resume import load_resume_point, save_resume_point
 
     config = PipelineConfig(chunk_size=4, overlap=2, keyframe_every=keyframe_every, loops=False)
     frames = exact_frames(40)

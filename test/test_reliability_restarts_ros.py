@@ -121,9 +121,9 @@ def test_kill_9_of_the_inference_node_resumes_its_chunks(ros_env, tmp_path):
     from std_msgs.msg import String
     from std_srvs.srv import Trigger
 
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
+    from g3t_ros.inference.resume import load_resume_point
     from g3t_ros.io.trajectory import read_tum_trajectory
-    from g3t_ros.mapping.durable import load_resume_point
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.ros import convert
     from g3t_ros.ros.runtime import reliable_qos
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from g3t_ros.frame import Frame
-from g3t_ros.mapping.keyframes import KeyframeArchive
+from g3t_ros.inference.keyframes import KeyframeArchive
 
 
 def noise_frame(i: int, h: int = 32, w: int = 40) -> Frame:
@@ -78,10 +78,10 @@ def test_short_soak_memory_and_queues_stay_bounded():
 
 
 def test_pipeline_closes_a_loop_to_a_thinned_place_with_the_nearest_archived_frames():
-    from test_pipeline import RecordingBackend, _shifted, textured
+    from test_inference_pipeline import RecordingBackend, _shifted, textured
 
-    from g3t_ros.mapping.loops import LoopConfig
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
+    from g3t_ros.inference.loops import LoopConfig
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
 
     images = [textured(200 + i, 120, 160) for i in range(40)]
     images[34] = _shifted(images[4], 4, 2)

@@ -11,7 +11,7 @@ import pytest
 from g3t_ros.backends import BackendError, make_backend
 from g3t_ros.backends.rgbd import RgbdBackend
 from g3t_ros.eval.metrics import ape_rotation_rmse_deg, ape_translation_rmse, rotation_error_deg
-from g3t_ros.geometry import R_grav_cam_from_up, yaw_of, rot_y
+from g3t_ros.geometry import R_grav_cam_from_up, rot_y, yaw_of
 from g3t_ros.geometry.rotations import quat_xyzw_from_R
 from g3t_ros.synth import SynthConfig, render_sequence
 
@@ -260,3 +260,64 @@ def test_loop_chunk_without_overlap_is_refused(backend, seq):
     frames = [seq[i] for i in (0, 1, 2, 70, 71, 72)]  # opposite side of the room
     with pytest.raises(BackendError, match="loop halves do not overlap"):
         backend.predict(frames, 12, kind="loop")
+
+
+
+def _spy(monkeypatch, owner, name) -> list:
+    """Wrap ``owner.name`` so that each call's (args, result) is recorded; returns the record."""
+    calls, function = [], getattr(owner, name)
+
+    def spied(*args):
+        calls.append((args, function(*args)))
+        return calls[-1][1]
+
+    monkeypatch.setattr(owner, name, spied)
+    return calls
+
+
+def test_the_pipeline_extracts_each_keyframe_once_for_the_loop_detector_and_the_tracker(seq, monkeypatch):
+    """Every 2nd frame a keyframe (52), 10/3 chunks, the revisit at frame 100 closes a loop: each
+    keyframe's ORB features are extracted once (by the backend's prepare), and the very same
+    objects are what the loop detector verifies with and what tracking lifts, loop chunks included."""
+    from g3t_ros.backends import rgbd
+    from g3t_ros.features import OrbExtractor
+    from g3t_ros.inference.loops import LoopConfig, LoopDetector
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
+
+    extractions = _spy(monkeypatch, OrbExtractor, "__call__")
+    loop_adds = _spy(monkeypatch, LoopDetector, "add")
+    lifts = _spy(monkeypatch, rgbd, "lift_features")
+    config = PipelineConfig(chunk_size=10, overlap=3, keyframe_every=2, loop=LoopConfig(min_gap_keyframes=20))
+    pipeline = InferencePipeline(RgbdBackend(R_cam_imu=seq.R_cam_imu, **GLOBAL_SHUTTER), config)
+    out = [p for i in range(len(seq)) for p in pipeline.push(seq[i])] + pipeline.flush()
+    loops = [p for p in out if p.kind == "loop"]
+    assert pipeline.stats["keyframes"] == 52 and len(loops) >= 1
+    extracted = [id(features) for _, features in extractions]
+    assert len(extracted) == 52
+    assert [id(args[2]) for args, _ in loop_adds] == extracted  # add(self, rgb, features)
+    assert {id(args[0]) for args, _ in lifts} == set(extracted)  # lift_features(orb, depth, K)
+    assert len(lifts) == 52 + sum(p.num_frames for p in loops)  # loop-chunk frames: the archived features
+
+
+def test_features_a_frame_carries_are_used_only_when_they_are_of_the_image_tracked(chunk_frames, monkeypatch):
+    """Features of the image as delivered serve a pinhole frame; a frame with lens distortion is
+    tracked on its undistorted image, so it is extracted again (and the prediction is unchanged)."""
+    from g3t_ros.features import OrbExtractor
+
+    extractions = _spy(monkeypatch, OrbExtractor, "__call__")
+    pinhole = [dataclasses.replace(f) for f in chunk_frames[:6]]
+    carried = [f.orb(OrbExtractor()) for f in pinhole]
+    p = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER).predict(pinhole, 0)
+    assert len(extractions) == 6 and p.info["n_features"] == [f.count for f in carried]
+
+    lens = np.array([0.05, -0.02, 0.0, 0.0, 0.0])
+    distorted = [dataclasses.replace(f, distortion=lens) for f in chunk_frames[:6]]
+    fresh = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER).predict(distorted, 0)
+    for f in distorted:
+        f.orb(OrbExtractor())
+    extractions.clear()
+    p = RgbdBackend(feature_cache=0, **GLOBAL_SHUTTER).predict(distorted, 0)
+    assert len(extractions) == 6 and all(features.lens is not None for _, features in extractions)
+    np.testing.assert_array_equal(p.T_chunk_cam, fresh.T_chunk_cam)
+    assert p.info["n_inliers"] == fresh.info["n_inliers"]
+    assert all(f.orb_features.lens is None for f in distorted)  # predict leaves its frames as they came

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.backends.base import BackendError
-from g3t_ros.backends.gravity_filter import (STANDARD_GRAVITY, accel_of_frame, acceleration_from_positions,
-                                             fuse_up)
 from g3t_ros.backends import dense_align
-from g3t_ros.backends.rgbd_vo import PairMatch, angular_velocity, correct_rolling_shutter, mutual_nearest
+from g3t_ros.backends.base import BackendError
+from g3t_ros.backends.gravity_filter import STANDARD_GRAVITY, accel_of_frame, acceleration_from_positions, fuse_up
+from g3t_ros.backends.rgbd_vo import PairMatch, angular_velocity, correct_rolling_shutter
 from g3t_ros.backends.undistort import undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, kinect_sigma, unproject
+from g3t_ros.features import mutual_nearest
 from g3t_ros.frame import Frame
-from g3t_ros.geometry import R_grav_cam_from_up, rot_y, rotation_error_deg
+from g3t_ros.geometry import rotation_error_deg
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 480.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -145,7 +145,8 @@ def test_acceleration_prior_keeps_short_fits_near_zero():
     assert np.abs(acceleration_from_positions(noisy, t, 1.0)).max() < 0.3
     t = np.arange(30) * 0.1
     exact = 0.5 * np.outer(t ** 2, [0.3, -0.2, 0.1])
-    np.testing.assert_allclose(acceleration_from_positions(exact, t, 1.0), np.tile([0.3, -0.2, 0.1], (30, 1)), atol=2e-3)
+    np.testing.assert_allclose(acceleration_from_positions(exact, t, 1.0), np.tile([0.3, -0.2, 0.1], (30, 1)),
+                               atol=2e-3)
 
 
 def test_undistortion_puts_distorted_points_where_the_pinhole_model_does():

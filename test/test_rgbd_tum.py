@@ -106,9 +106,9 @@ def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
     measured)."""
     from g3t_ros.backends import make_backend
     from g3t_ros.eval.budget import gravity_budget
+    from g3t_ros.inference.pipeline import InferencePipeline
     from g3t_ros.mapping.mapper import Mapper
-    from g3t_ros.mapping.offline import map_sequence
-    from g3t_ros.pipeline import InferencePipeline
+    from g3t_ros.offline import map_sequence
 
     pipeline = InferencePipeline(make_backend("rgbd", camera=CAMERAS["freiburg1"]))
     mapped = map_sequence(tum_frames, pipeline, Mapper())

@@ -151,7 +151,8 @@ def test_compressed_images_decode_with_opencv():
     import cv2
     from sensor_msgs.msg import CompressedImage
     mm = np.array([[0, 1000], [2500, 65535]], np.uint16)
-    depth = convert.compressed_to_numpy(CompressedImage(format="png", data=cv2.imencode(".png", mm)[1].tobytes()), depth=True)
+    depth = convert.compressed_to_numpy(CompressedImage(format="png", data=cv2.imencode(".png", mm)[1].tobytes()),
+                                        depth=True)
     np.testing.assert_allclose(depth, [[np.nan, 1.0], [2.5, 65.535]])
     from g3t_ros.io.errors import ImageDecodeError
     with pytest.raises(ImageDecodeError):
@@ -160,7 +161,8 @@ def test_compressed_images_decode_with_opencv():
 
 def test_camera_info_imu_and_poses():
     info = CameraInfo(k=[517.3, 0.0, 318.6, 0.0, 516.5, 255.3, 0.0, 0.0, 1.0])
-    np.testing.assert_array_equal(convert.camera_info_to_K(roundtrip(info)), [[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1]])
+    K = [[517.3, 0, 318.6], [0, 516.5, 255.3], [0, 0, 1]]
+    np.testing.assert_array_equal(convert.camera_info_to_K(roundtrip(info)), K)
     with pytest.raises(convert.MessageError, match="no valid intrinsics"):
         convert.camera_info_to_K(CameraInfo())
     imu = Imu()

@@ -43,7 +43,8 @@ def test_the_profile_gives_large_samples_room_and_repairs_fast():
     assert int(udp.find("dds:receiveBufferSize", NS).text) <= 4 * 2**20  # within this machine's rmem_max
     participant = root.find(".//dds:participant", NS)
     assert participant.get("is_default_profile") == "true"
-    assert [t.text for t in participant.iterfind(".//dds:userTransports/dds:transport_id", NS)] == ["g3t_shm", "g3t_udp"]
+    transports = [t.text for t in participant.iterfind(".//dds:userTransports/dds:transport_id", NS)]
+    assert transports == ["g3t_shm", "g3t_udp"]
     assert not list(root.iter(f"{{{NS['dds']}}}metatrafficMulticastLocatorList"))  # no multicast of our own
     writer = root.find(".//dds:data_writer", NS)
     period = writer.find("dds:times/dds:heartbeat_period", NS)

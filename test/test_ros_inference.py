@@ -64,7 +64,7 @@ def test_chunks_match_the_contract_and_bad_input_is_counted(ros_env, tmp_path):
             rh.spin_for(h.node, 0.01)
         rh.spin_until(h.node, lambda: h.status().get("images_received") == 25, 30, "all 25 images to arrive", [proc])
         final = h.flush(proc)
-        rh.spin_until(h.node, lambda: len(h.got["points"]) == 4 and len(h.got["poses"]) == 4 and len(h.got["info"]) == 4,
+        rh.spin_until(h.node, lambda: all(len(h.got[part]) == 4 for part in ("points", "poses", "info")),
                       30, "4 chunks (points, poses, info)", [proc])
         rh.spin_until(h.node, lambda: len(h.got["gravity"]) == 11, 10, "11 camera_to_gravity poses", [proc])
     log = (tmp_path / "inference.log").read_text()

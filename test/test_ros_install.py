@@ -41,7 +41,8 @@ def test_installed_nodes_turn_frames_into_a_map(colcon_install, install_env, ros
                              {"save_dir": str(tmp_path / "map")})
     inference = start_installed("inference_node", colcon_install, env, tmp_path / "inference.log",
                                 {"backend": "ros_helpers:ExactBackend", "chunk_size": 4, "overlap": 1,
-                                 "keyframe_every": 1, "loops": False, "input_qos": "lossless", "transport_stride": 1, "use_imu": False})
+                                 "keyframe_every": 1, "loops": False, "input_qos": "lossless", "transport_stride": 1,
+                                 "use_imu": False})
     procs = [mapper, inference]
     h = rh.FrameFeeder("install_feeder")
     paths = []

@@ -52,7 +52,8 @@ class Taker:
         self.got: dict[str, list[int]] = {RGB: [], DEPTH: [], IMU: [], "/clock": []}
         lossless = input_qos("lossless", 1)
         for topic, msg_type in ((RGB, Image), (DEPTH, Image), (IMU, Imu)):
-            self.node.create_subscription(msg_type, topic, lambda m, t=topic: self.got[t].append(stamp_to_ns(m.header.stamp)),
+            self.node.create_subscription(msg_type, topic, lambda m,
+                                          t=topic: self.got[t].append(stamp_to_ns(m.header.stamp)),
                                           lossless)
         self.node.create_subscription(Clock, "/clock", lambda m: self.got["/clock"].append(stamp_to_ns(m.clock)),
                                       reliable_qos(100))
@@ -77,9 +78,9 @@ def taker(ros_domain_id):
     node.close()
 
 
-def play(args: list[str], env: dict, module: str = "g3t_ros.cli") -> subprocess.Popen:
-    prefix = ["play"] if module == "g3t_ros.cli" else []
-    return subprocess.Popen([sys.executable, "-m", module, *prefix, *args], env=env, text=True,
+def play(args: list[str], env: dict) -> subprocess.Popen:
+    """``g3t play ARGS`` in its own process (``python -m g3t_ros.cli``, as the console script)."""
+    return subprocess.Popen([sys.executable, "-m", "g3t_ros.cli", "play", *args], env=env, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
@@ -106,11 +107,10 @@ def test_start_duration_and_topics_play_exactly_that_window(tum_bz2_bag, bag_tim
 
 @pytest.mark.ros
 def test_loop_replays_the_window_with_its_clock_until_ctrl_c(tum_bz2_bag, bag_times, taker, ros_env):
-    """Through the ``python -m g3t_ros.ros.player`` alias."""
     start_s, start_ns, stop_ns = window(bag_times, 1, 0.25)
     expected = [s for s in bag_times[RGB] if start_ns <= s < stop_ns]
     proc = play([str(tum_bz2_bag), "--loop", "--clock", "--rate", "2", "--start", f"{start_s!r}", "--duration", "0.25",
-                 "--topics", RGB, "--wait-for", RGB], ros_env, module="g3t_ros.ros.player")
+                 "--topics", RGB, "--wait-for", RGB], ros_env)
     try:
         taker.spin_while(lambda: len(taker.got[RGB]) < 3 * len(expected) and proc.poll() is None, 60, "three passes")
         proc.send_signal(signal.SIGINT)
@@ -132,7 +132,8 @@ def test_loop_replays_the_window_with_its_clock_until_ctrl_c(tum_bz2_bag, bag_ti
 def test_bad_options_are_one_line_before_dds_starts(tum_bz2_bag, tmp_path, capsys):
     missing = tmp_path / "missing.bag"
     for argv, message in (([str(missing)], f"bag not found: {missing}"),
-                          ([str(tum_bz2_bag), "--topics", RGB, "/nope"], "no topic /nope; the bag has: /camera/depth/camera_info"),
+                          ([str(tum_bz2_bag), "--topics", RGB, "/nope"], "no topic /nope; the bag has: "
+                                                                         "/camera/depth/camera_info"),
                           ([str(tum_bz2_bag), "--start", "30"], "start 30 s is outside the bag, which holds")):
         assert main(["play", *argv]) == 2
         err = capsys.readouterr().err
@@ -146,7 +147,8 @@ def test_bad_options_are_one_line_before_dds_starts(tum_bz2_bag, tmp_path, capsy
 
 @pytest.mark.ros
 def test_a_topic_that_cannot_be_published_is_an_error_when_asked_for(tum_bz2_bag, ros_env):
-    for argv, message in ((["--topics", TUM_TOPICS.tf], "cannot play /tf: type tf/msg/tfMessage has no ROS 2 Python message"),
+    for argv, message in ((["--topics", TUM_TOPICS.tf],
+                           "cannot play /tf: type tf/msg/tfMessage has no ROS 2 Python message"),
                           (["--topics", RGB, "--wait-for", DEPTH], f"--wait-for {DEPTH}: not a played topic ({RGB})")):
         proc = play([str(tum_bz2_bag), *argv], ros_env)
         out, err = proc.communicate(timeout=60)

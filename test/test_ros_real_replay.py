@@ -25,7 +25,8 @@ def test_replay_matches_the_offline_mapper_on_real_tum_data(tum_rpy, ros_env, tm
     offline = json.loads((tmp_path / "offline" / "metrics.json").read_text())
 
     lines: list[str] = []
-    metrics = replay(bag, tmp_path / "replay", keyframe_every=KEYFRAME_EVERY, log=lines.append, timeout_s=600)
+    metrics = replay(bag, tmp_path / "replay", inference_params={"keyframe_every": KEYFRAME_EVERY}, log=lines.append,
+                     timeout_s=600)
     online = metrics["eval"]
     inf = metrics["inference"]
     for counter in ("frames_dropped", "images_without_depth", "images_without_imu", "pairing_timeouts"):

@@ -42,17 +42,18 @@ def read_recording(path: pathlib.Path) -> dict[str, list]:
 
 
 def test_replay_of_a_synthetic_bag_matches_the_contract(synth_sequence, ros_env, tmp_path):
+    from g3t_ros.cli.replay import print_summary
     from g3t_ros.eval.metrics import gravity_errors_deg
     from g3t_ros.io.ply import read_ply
     from g3t_ros.io.trajectory import interpolate_poses, read_tum_trajectory
     from g3t_ros.io.tum_folder import TumFolder
     from g3t_ros.ros import convert
-    from g3t_ros.ros.replay import print_summary, replay
+    from g3t_ros.ros.replay import replay
 
     lines: list[str] = []
     run = tmp_path / "run"
-    metrics = replay(synth_sequence / "g3t_synth_fr1.bag", run, keyframe_every=KEYFRAME_EVERY, log=lines.append,
-                     extra_inference_params={"chunk_size": CHUNK, "overlap": OVERLAP}, timeout_s=400)
+    metrics = replay(synth_sequence / "g3t_synth_fr1.bag", run, log=lines.append, timeout_s=400,
+                     inference_params={"keyframe_every": KEYFRAME_EVERY, "chunk_size": CHUNK, "overlap": OVERLAP})
     inf, mapper = metrics["inference"], metrics["mapper"]
     keyframes = FRAMES // KEYFRAME_EVERY
     assert inf["images_received"] == FRAMES and inf["frames_processed"] == keyframes, lines

@@ -13,7 +13,6 @@ import sys
 import time
 
 import pytest
-
 import ros_helpers as rh
 
 SERVER = r'''
@@ -129,7 +128,7 @@ def test_background_spinner_takes_messages_and_stops_cleanly(ros_env):
         rclpy.init()
         node = rclpy.create_node("spinner_test")
         received = threading.Event()
-        node.create_subscription(String, "/spinner_test", lambda msg: received.set(), reliable_qos(10))
+        node.create_subscription(String, "/spinner_test", lambda msg, got=received: got.set(), reliable_qos(10))
         publisher = node.create_publisher(String, "/spinner_test", reliable_qos(10))
         spinner = BackgroundSpinner(node)
         try:

@@ -13,7 +13,6 @@ and z-up, and the trajectory matches the exact ground truth.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -85,7 +84,8 @@ def test_nodes_and_player_as_processes_map_a_real_time_stream(synth_30hz, ros_en
     from g3t_ros.eval.metrics import compare_trajectories
     from g3t_ros.io.trajectory import read_tum_trajectory
 
-    env = {k: v for k, v in ros_env.items() if k not in ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")}
+    env = {k: v for k, v in ros_env.items() if k not in ("FASTDDS_DEFAULT_PROFILES_FILE",
+                                                         "FASTRTPS_DEFAULT_PROFILES_FILE")}
     params = ["--ros-args", "--params-file", str(REPO / "config" / "g3t.yaml")]
     save_dir = tmp_path / "saved"
     nodes = [_start([str(BIN / "mapper_node"), *params, "-p", f"save_dir:={save_dir}"], env, tmp_path / "mapper.log"),

@@ -88,8 +88,8 @@ def test_hosts_hold_only_loopback_and_the_veth_and_are_removed():
             assert not any(r["dst"] == "default" for r in routes), routes
             main = [r["dst"] for r in routes if r.get("table", "main") == "main"]
             assert main == ["10.231.0.0/30"], routes  # nothing routes beyond the pair
-            ping = host.run([sys.executable, "-c", f"import socket; s = socket.create_connection(('{other.address}', "
-                                                   f"9), timeout=2)"])
+            connect = f"import socket; s = socket.create_connection(('{other.address}', 9), timeout=2)"
+            ping = host.run([sys.executable, "-c", connect])
             assert "Connection refused" in ping.stderr, ping.stderr  # the other host answers (RST): link is up
             identity = host.run(["sh", "-c", "hostname; cat /etc/machine-id"]).stdout.split()
             assert identity == [host.hostname, host.machine_id]
@@ -160,8 +160,8 @@ def synth_bag(tmp_path_factory) -> pathlib.Path:
 def run_replay(hosts, bag: pathlib.Path, out: pathlib.Path, env_a: dict, mapper_on_b: bool) -> dict:
     """``g3t replay`` on host A; the mapper on host B when ``mapper_on_b`` (else on A too)."""
     spec = {"bag": str(bag), "out": str(out / "run"),
-            "replay_kwargs": {"keyframe_every": KEYFRAME_EVERY, "timeout_s": REPLAY_TIMEOUT_S, "rate": PLAY_RATE,
-                              "extra_inference_params": INFERENCE_PARAMS},
+            "replay_kwargs": {"timeout_s": REPLAY_TIMEOUT_S, "rate": PLAY_RATE,
+                              "inference_params": dict(INFERENCE_PARAMS, keyframe_every=KEYFRAME_EVERY)},
             "mapper_host": None}
     if mapper_on_b:
         b = hosts.b

@@ -89,8 +89,8 @@ def install_seams(mapper_host: dict | None) -> None:
     host = netns_hosts.Host(**mapper_host)
     original_command = replay_module.node_command
 
-    def node_command(node: str, params: dict) -> list[str]:
-        cmd = original_command(node, params)
+    def node_command(node: str, params: dict, params_file=None) -> list[str]:
+        cmd = original_command(node, params, params_file)
         return host.command(cmd, env={"ROS_STATIC_PEERS": peer}) if node == "mapper_node" else cmd
 
     replay_module.node_command = node_command

@@ -33,7 +33,7 @@ class Backend(abc.ABC):
         counts it), so that one frame's missing input never costs the whole chunk."""
         return None
 
-    def prepare(self, frame: Frame) -> None:
+    def prepare(self, frame: Frame) -> None:  # noqa: B027 (an optional hook: doing nothing is the default)
         """Optional: do per-frame work for a keyframe that a later ``predict`` will hold (called
         once per keyframe as it arrives, on the thread that calls ``predict``), so that less is
         left when its chunk completes.  Never raises: a bad frame is ``predict``'s to report."""

@@ -169,7 +169,7 @@ def _normal_equations(src: DenseLevel, dst: DenseLevel, T: np.ndarray, sigma_int
     if idx.size < 12:
         return None
     Y, iz, S = Y[idx], inv_z[idx], S[idx]
-    X_, Y_, Z_ = Y[:, 0], Y[:, 1], Y[:, 2]
+    X_, Y_ = Y[:, 0], Y[:, 1]
     # d(u, v) / d xi for the left perturbation xi = (v, w): dY/dv = I, dY/dw = -[Y]x
     xz, yz = X_ * iz, Y_ * iz
     zero = np.zeros_like(iz)
@@ -197,14 +197,14 @@ def align(src: DenseFrame, dst: DenseFrame, T_init: np.ndarray, iterations=(6, 4
     that leaves the overlap counts as a residual at the Huber threshold) is taken back and the
     damping raised.  None when a level keeps too few pixels (no overlap)."""
     T = np.asarray(T_init, dtype=np.float64).copy()
-    used = [l for l in range(len(src.levels) - 1, -1, -1) if src.levels[l] is not None and dst.levels[l] is not None]
+    used = [k for k in range(len(src.levels) - 1, -1, -1) if src.levels[k] is not None and dst.levels[k] is not None]
     used = used[:len(iterations)]
     steps, system = 0, None
     for level, n_iter in zip(used, iterations):
         s, d = src.levels[level], dst.levels[level]
         n_points = s.points.shape[0]
 
-        def evaluate(pose):
+        def evaluate(pose, s=s, d=d, n_points=n_points):  # this level's
             out = _normal_equations(s, d, pose, sigma_intensity, occlusion_sigmas, use_intensity)
             if out is None:
                 return None, np.inf

@@ -71,7 +71,8 @@ class _NetworkBackend(Backend):
             self.model, self.load_report = load_for_inference(self.model_kind, size, self.checkpoint, self.device)
         except CheckpointError as exc:
             raise BackendError(str(exc)) from exc
-        (log.warning if self.load_report.converted else log.info)("%s backend: %s", self.name, self.load_report.summary())
+        report = log.warning if self.load_report.converted else log.info
+        report("%s backend: %s", self.name, self.load_report.summary())
         self._torch = torch
 
     # -- memory -------------------------------------------------------------------------------

@@ -42,11 +42,17 @@ that do not overlap give "loop halves do not overlap").
 of later frames are extracted while earlier frames are tracked, so "tracking" counts only the
 time after the last frame's features were ready).
 
+Features: ORB (``g3t_ros.features``) on each frame's undistorted grey image.  ``prepare`` leaves
+them on the keyframe (``Frame.orb_features``), where the pipeline's loop detector and keyframe
+archive take them; a frame that carries features of the same image at the same budget (a loop
+chunk's archived keyframes among them) is not extracted again.  ``predict`` leaves its frames as
+they came.
+
 Threads: the per-frame work (depth cleaning, ORB, pointmaps) runs on ``workers`` threads while
-the caller's thread tracks; OpenCV and numpy release the GIL for it.  The ORB features of the
-last ``feature_cache`` frames are kept, so that the frames which overlapping chunks share (the
-pipeline's 7 of 25) are extracted once; ``prepare`` extracts a keyframe's features as it
-arrives, so that a completed chunk is left only its tracking.
+the caller's thread tracks; OpenCV and numpy release the GIL for it.  The tracking data (lifted
+features, dense pyramid) of the last ``feature_cache`` frames are kept, so that the frames which
+overlapping chunks share (the pipeline's 7 of 25) are prepared once; ``prepare`` does a
+keyframe's as it arrives, so that a completed chunk is left only its tracking.
 """
 from __future__ import annotations
 
@@ -61,17 +67,23 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
-
 import numpy as np
 
 from g3t_ros.backends import dense_align
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.backends.gravity_filter import fuse_up, measured_force
-from g3t_ros.backends.rgbd_vo import (FrameFeatures, OrbExtractor, PairMatch, angular_velocity,
-                                      correct_rolling_shutter, match_pair)
-from g3t_ros.backends.undistort import undistort_rgbd
+from g3t_ros.backends.rgbd_vo import (
+    FrameFeatures,
+    PairMatch,
+    angular_velocity,
+    correct_rolling_shutter,
+    lift_features,
+    match_pair,
+)
+from g3t_ros.backends.undistort import has_distortion, undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, unproject
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
+from g3t_ros.features import ORB_FEATURES, OrbExtractor, OrbFeatures
 from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up
 from g3t_ros.geometry.rotations import R_from_quat_xyzw
@@ -132,7 +144,8 @@ class RgbdBackend(Backend):
                       odometry's angular velocity.  0 (default): a global-shutter camera.
     workers:          threads for the per-frame work (depth cleaning, ORB, pointmaps), besides
                       the caller's thread, which tracks.
-    feature_cache:    frames whose ORB features are kept for later chunks (0: none).
+    feature_cache:    frames whose tracking data (lifted features, dense pyramid) are kept for later
+                      chunks (0: none).
     """
 
     name = "rgbd"
@@ -141,11 +154,12 @@ class RgbdBackend(Backend):
     def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 2.0,
                  accel_window_s: float = 0.3,
                  accel_norm_sigma: float = 0.5, min_depth: float = 0.3, max_depth: float = 5.0,
-                 n_features: int = 800, ransac_px: float = 3.0, ransac_iters: int = 100,
+                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 100,
                  min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
                  max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
                  dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
-                 dense_max_correction=(0.15, 8.0), dense_min_overlap: float = 0.3, rolling_shutter_s: float = 0.0, workers: int = 2,
+                 dense_max_correction=(0.15, 8.0), dense_min_overlap: float = 0.3, rolling_shutter_s: float = 0.0,
+                 workers: int = 2,
                  feature_cache: int = 32):
         self.K_default = None if intrinsics is None else resolve_intrinsics(intrinsics, "")
         self.imu_axes = imu_axes
@@ -198,6 +212,10 @@ class RgbdBackend(Backend):
                                "backend has none configured (set intrinsics=...)")
         return np.asarray(K, dtype=np.float64)
 
+    def _distortion(self, frame: Frame) -> np.ndarray | None:
+        """The lens distortion of the frame's images: its own, else the backend's ``distortion``."""
+        return frame.distortion if frame.distortion is not None else self.distortion
+
     def _images(self, frame: Frame, index: int, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The frame's colour and depth (at the colour size), undistorted when the frame (or the
         backend's ``distortion``) has lens distortion."""
@@ -205,8 +223,7 @@ class RgbdBackend(Backend):
             raise BackendError(f"frame {index} (stamp {frame.stamp_ns}) has no depth image: the rgbd "
                                "backend needs registered depth (use the g3t backend for colour only)")
         depth = depth_to_colour_size(np.asarray(frame.depth, dtype=np.float32), frame.size_hw)
-        distortion = frame.distortion if frame.distortion is not None else self.distortion
-        return undistort_rgbd(frame.rgb, depth, K, distortion)
+        return undistort_rgbd(frame.rgb, depth, K, self._distortion(frame))
 
     def missing_input(self, frame: Frame) -> str | None:
         if frame.depth is None:
@@ -217,8 +234,9 @@ class RgbdBackend(Backend):
 
     # -- prediction -----------------------------------------------------------------------
     def prepare(self, frame: Frame) -> None:
-        """Extract and cache the ORB features and the dense pyramid of ``frame`` (nothing when the
-        cache is off or the frame lacks depth or intrinsics: ``predict`` reports those)."""
+        """Prepare and cache the tracking data (lifted ORB features, dense pyramid) of ``frame`` and
+        leave its ORB features on it (nothing when the cache is off or the frame lacks depth or
+        intrinsics: ``predict`` reports those)."""
         if self._features.size == 0:
             return
         try:
@@ -226,19 +244,35 @@ class RgbdBackend(Backend):
             if self._features.get(frame, K) is None:
                 rgb, depth = self._images(frame, 0, K)
                 clean, _ = depth_confidence(depth, self.min_depth, self.max_depth)
-                self._features.put(frame, K, self._frame_data(rgb, clean, K))
+                self._features.put(frame, K, self._frame_data(frame, rgb, clean, K, keep=True))
         except BackendError:
             return
 
-    def _frame_data(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray) -> "_FrameData":
-        """The undistorted colour, its ORB features and (with dense alignment) its pyramid, of one
-        frame; ``depth`` is the clean depth (0 = invalid)."""
+    def _frame_data(self, frame: Frame, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
+                    keep: bool = False) -> "_FrameData":
+        """The undistorted colour ``rgb``, its ORB features lifted with the clean ``depth`` (0 =
+        invalid) and, with dense alignment, its pyramid, of ``frame``; ``keep``: leave the ORB
+        features on the frame."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         pyramid = None
         if self.dense:
             levels = dense_align.levels_for_widths(gray.shape[1], self.dense_widths)
             pyramid = dense_align.prepare_frame(gray, depth, K, levels, self.dense_points)
-        return _FrameData(rgb, self._orb(gray, depth, K), pyramid)
+        return _FrameData(rgb, lift_features(self._orb_features(frame, gray, K, keep), depth, K), pyramid)
+
+    def _orb_features(self, frame: Frame, gray: np.ndarray, K: np.ndarray, keep: bool) -> OrbFeatures:
+        """ORB features of ``gray``, the frame's undistorted grey image: those the frame carries when
+        they are of that image at this backend's budget, else extracted now (and, with ``keep``,
+        left on the frame)."""
+        distortion = self._distortion(frame)
+        lens = (tuple(K.ravel()), tuple(np.ravel(distortion))) if has_distortion(distortion) else None
+        carried = frame.orb_features
+        if carried is not None and carried.n_features == self._orb.n_features and carried.lens == lens:
+            return carried
+        features = self._orb(gray, lens)
+        if keep:
+            frame.orb_features = features
+        return features
 
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
         frames = list(frames)
@@ -265,7 +299,7 @@ class RgbdBackend(Backend):
             data = self._features.get(frames[i], Ks[i])
             cached[i] = data is not None
             if data is None:
-                data = self._frame_data(rgb, depth[i], Ks[i])
+                data = self._frame_data(frames[i], rgb, depth[i], Ks[i])
                 self._features.put(frames[i], Ks[i], data)
             features_done[i] = time.perf_counter()
             return data
@@ -391,7 +425,8 @@ class RgbdBackend(Backend):
                                    f"registers to no frame of the first half ({best_n} inliers, "
                                    f"need {self.loop_min_inliers})")
             if kind == "loop":
-                raise BackendError(f"loop chunk: tracking lost at frame {k} ({best_n} inliers, need {self.min_inliers})")
+                raise BackendError(f"loop chunk: tracking lost at frame {k} ({best_n} inliers, need "
+                                   f"{self.min_inliers})")
             skipped.append(k)
             if len(skipped) <= self.max_skipped_frames:
                 log.info("frame %d of %d registers to no tracked frame (%d inliers): skipped", k, len(data), best_n)

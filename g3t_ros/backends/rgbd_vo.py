@@ -1,19 +1,20 @@
 """Frame-to-frame visual odometry on colour + depth.
 
-A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints of src lifted with src's depth,
-matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst; ``cv2.solvePnPRansac``
-(AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with the refined pose) gives
-``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter`` re-solves a pair with
-every observation moved to its frame's mid-exposure instant.
+A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints (``g3t_ros.features``) of src lifted
+with src's depth, matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst;
+``cv2.solvePnPRansac`` (AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with
+the refined pose) gives ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter``
+re-solves a pair with every observation moved to its frame's mid-exposure instant.
 """
 from __future__ import annotations
 
-import threading
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from g3t_ros.features import OrbFeatures, mutual_nearest
 
 
 @dataclass(frozen=True)
@@ -43,52 +44,16 @@ class PairMatch:
     T_sparse: np.ndarray | None = None  # the PnP pose, when T_dst_src was refined from it
 
 
-class OrbExtractor:
-    """ORB with a fixed feature budget; thread-safe (one OpenCV detector per calling thread)."""
-
-    def __init__(self, n_features: int = 800):
-        self.n_features = int(n_features)
-        self._local = threading.local()
-
-    def __call__(self, gray: np.ndarray, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
-        """Features of an (H, W) uint8 grey image with its (H, W) clean depth (0 = invalid):
-        each keypoint is lifted along its own (sub-pixel) ray with the depth of its nearest pixel."""
-        orb = getattr(self._local, "orb", None)
-        if orb is None:
-            orb = self._local.orb = cv2.ORB_create(nfeatures=self.n_features)
-        keypoints, desc = orb.detectAndCompute(gray, None)
-        if desc is None or not keypoints:
-            return FrameFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8),
-                                 np.zeros((0, 3), np.float32), np.zeros(0, bool))
-        uv = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32, copy=False)
-        h, w = depth.shape
-        col = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, w - 1)
-        row = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, h - 1)
-        z = depth[row, col]
-        xyz = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones_like(z)], axis=1) * z[:, None]
-        return FrameFeatures(uv, desc, xyz.astype(np.float32), z > 0)
-
-
-def mutual_nearest(desc_src: np.ndarray, desc_dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cross-checked nearest neighbours of (n, 32) and (m, 32) uint8 ORB descriptors under the
-    Hamming distance (``cv2.BFMatcher(NORM_HAMMING, crossCheck=True)``, which runs without the
-    GIL): (src indices ascending, their dst indices), the pairs that are each other's nearest."""
-    if len(desc_src) == 0 or len(desc_dst) == 0:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    matches = _matcher().match(np.ascontiguousarray(desc_src), np.ascontiguousarray(desc_dst))
-    pairs = np.array(sorted((m.queryIdx, m.trainIdx) for m in matches), dtype=np.intp).reshape(-1, 2)
-    return pairs[:, 0], pairs[:, 1]
-
-
-_MATCHERS = threading.local()
-
-
-def _matcher() -> cv2.BFMatcher:
-    """One cross-checking Hamming matcher per thread."""
-    matcher = getattr(_MATCHERS, "bf", None)
-    if matcher is None:
-        matcher = _MATCHERS.bf = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
-    return matcher
+def lift_features(orb: OrbFeatures, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
+    """ORB features of an (H, W) image as tracking uses them, with its (H, W) clean depth (0 =
+    invalid): each keypoint is lifted along its own (sub-pixel) ray with the depth of its nearest pixel."""
+    uv = orb.uv
+    h, w = depth.shape
+    col = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, w - 1)
+    row = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, h - 1)
+    z = depth[row, col]
+    rays = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones_like(z)], axis=1)
+    return FrameFeatures(uv, orb.desc, (rays * z[:, None]).astype(np.float32), z > 0)
 
 
 def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inliers: int,

@@ -18,8 +18,8 @@ DEMO_FRAMES = 330  # g3t demo's sequence
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("sequences", nargs="*", help="TUM folders or bags with ground truth (default: the demo's "
-                                                     "synthetic sequence)")
+    parser.add_argument("sequences", nargs="*",
+                        help="TUM folders or bags with ground truth (default: the demo's synthetic sequence)")
     parser.add_argument("--backend-params", default="{}", metavar="JSON|FILE", help="as g3t map's")
     parser.add_argument("--keyframe-every", type=int, default=0, help="as g3t map's (default 0: by time)")
 
@@ -27,11 +27,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def budget_of(sequence: pathlib.Path, backend_params: dict, keyframe_every: int) -> dict:
     from g3t_ros.backends import make_backend
     from g3t_ros.eval.budget import error_budget
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.io.cameras import camera_of_source
     from g3t_ros.io.sources import open_sequence
     from g3t_ros.mapping.mapper import Mapper
-    from g3t_ros.mapping.offline import map_sequence
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
+    from g3t_ros.offline import map_sequence
 
     camera = camera_of_source(sequence)
     pipeline = InferencePipeline(make_backend("rgbd", camera=camera, **backend_params),
@@ -47,7 +47,7 @@ def budget_of(sequence: pathlib.Path, backend_params: dict, keyframe_every: int)
 
 
 def measure(args: argparse.Namespace) -> dict:
-    from g3t_ros.mapping.offline import parse_backend_params
+    from g3t_ros.backends.choice import parse_backend_params
 
     params = parse_backend_params(args.backend_params)
     if args.sequences:

@@ -25,13 +25,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sequence", help="TUM folder or bag to take the frames from (default: synthetic)")
     parser.add_argument("--frames", type=int, default=25, help="frames per chunk (default 25)")
     parser.add_argument("--repeats", type=int, default=5, help="timed predictions (default 5)")
-    parser.add_argument("--features", type=int, default=800, help="ORB features per frame (default 800, the backend default)")
-    parser.add_argument("--workers", type=int, default=2, help="threads for the per-frame work (default 2, the backend default)")
+    parser.add_argument("--features", type=int, default=800,
+                        help="ORB features per frame (default 800, the backend default)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="threads for the per-frame work (default 2, the backend default)")
     parser.add_argument("--stream", metavar="SEQUENCE",
                         help="instead: feed every --keyframe-every-th frame of this TUM folder or bag through the "
                              "inference pipeline (chunks, loops, keyframe archive), as inference_node's worker does, "
                              "and report its CPU time (no ROS)")
-    parser.add_argument("--keyframe-every", type=int, default=5, help="with --stream: keyframe every k-th frame (default 5)")
+    parser.add_argument("--keyframe-every", type=int, default=5,
+                        help="with --stream: keyframe every k-th frame (default 5)")
 
 
 def _frames(args: argparse.Namespace) -> tuple[list, str]:
@@ -47,8 +50,8 @@ def _frames(args: argparse.Namespace) -> tuple[list, str]:
 def measure_stream(args: argparse.Namespace) -> dict:
     """The pipeline's CPU time over a whole sequence: what the inference node's worker needs."""
     from g3t_ros.backends.rgbd import RgbdBackend
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.io.sources import open_sequence
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.ros import convert
 
     frames = [f for i, f in enumerate(open_sequence(args.stream)) if i % args.keyframe_every == 0]
@@ -62,7 +65,8 @@ def measure_stream(args: argparse.Namespace) -> dict:
     c2 = time.process_time()
     return {
         "source": str(args.stream), "keyframes": len(frames), "keyframe_every": args.keyframe_every,
-        "chunks": sum(p.kind == "sequential" for p in predictions), "loop_chunks": sum(p.kind == "loop" for p in predictions),
+        "chunks": sum(p.kind == "sequential" for p in predictions),
+            "loop_chunks": sum(p.kind == "loop" for p in predictions),
         "pipeline_wall_s": round(t1 - t0, 3), "pipeline_cpu_s": round(c1 - c0, 3),
         "chunk_messages_cpu_s": round(c2 - c1, 3),
         "cpu_ms_per_keyframe": round(1000 * (c2 - c0) / len(frames), 1),

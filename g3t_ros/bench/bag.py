@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
-import contextlib
 import os
 import pathlib
 import resource
 import shutil
-import sys
 import tempfile
 import time
 
@@ -37,11 +35,15 @@ MB = 1e6
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--bag", type=pathlib.Path, default=None, help="a ROS 1 bag with bz2 chunks (default: synthetic)")
-    parser.add_argument("--frames", type=int, default=30, help="frames of the synthetic bag (default 30, about 65 MB)")
+    parser.add_argument("--bag", type=pathlib.Path, default=None,
+                        help="a ROS 1 bag with bz2 chunks (default: synthetic)")
+    parser.add_argument("--frames", type=int, default=30,
+                        help="frames of the synthetic bag (default 30, about 65 MB)")
     parser.add_argument("--format", choices=("ros1", "ros2"), default="ros1", help="conversion output format")
-    parser.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none", help="conversion output compression")
-    parser.add_argument("--repeat", type=int, default=1, help="rounds of measurements; the median round is reported (default 1)")
+    parser.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none",
+                        help="conversion output compression")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="rounds of measurements; the median round is reported (default 1)")
 
 
 def compressed_chunks(bag: pathlib.Path) -> list[tuple[bytes, object]]:
@@ -88,13 +90,12 @@ def _process_cpu_seconds() -> float:
 
 
 def synthetic_bz2_bag(folder: pathlib.Path, frames: int) -> pathlib.Path:
-    from g3t_ros.cli import main as g3t
     from g3t_ros.io.convert import convert_tum_folder
+    from g3t_ros.synth.config import SynthConfig
+    from g3t_ros.synth.dataset import write_dataset
 
-    with contextlib.redirect_stdout(sys.stderr):  # keep stdout for the figures
-        if g3t(["synth", str(folder / "g3t_synth_fr1"), "--frames", str(frames), "--no-bag"]) != 0:
-            raise SystemExit("g3t bench bag: g3t synth failed")
-    return convert_tum_folder(folder / "g3t_synth_fr1", folder / "g3t_synth_fr1_bz2.bag", compress=True)
+    dataset = write_dataset(folder / "g3t_synth_fr1", SynthConfig(frames=frames), bag_name=None)
+    return convert_tum_folder(dataset.folder, folder / "g3t_synth_fr1_bz2.bag", compress=True)
 
 
 def measure(args: argparse.Namespace) -> dict:

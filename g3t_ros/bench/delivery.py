@@ -50,7 +50,8 @@ def counter(key):
         counts[key] += 1
     return take
 for key, topic in topics.items():
-    node.create_subscription(Imu if key == "imu" else Image, topic, counter(key), sensor_qos(50 if key == "imu" else 10))
+    imu = key == "imu"
+    node.create_subscription(Imu if imu else Image, topic, counter(key), sensor_qos(50 if imu else 10))
 executor = SingleThreadedExecutor()
 executor.add_node(node)
 print("ready", flush=True)
@@ -142,18 +143,18 @@ def measure(args: argparse.Namespace) -> dict:
     with tempfile.TemporaryDirectory(prefix="g3t_bench_delivery_") as tmp:
         bag = args.bag
         if bag is None:
-            from g3t_ros.cli import main
+            from g3t_ros.synth.config import SynthConfig
+            from g3t_ros.synth.dataset import write_dataset
 
-            if main(["synth", f"{tmp}/seq", "--frames", str(args.frames)]) != 0:
-                raise SystemExit("g3t bench delivery: g3t synth failed")
-            bag = pathlib.Path(tmp) / "seq" / "g3t_synth_fr1.bag"
+            bag = write_dataset(pathlib.Path(tmp) / "seq", SynthConfig(frames=args.frames)).bag
         reader = open_reader(bag)
         sent = {k: sum(c.msgcount for c in reader.connections if c.topic == t) for k, t in STREAMS.items()}
         seconds = (reader.end_time - reader.start_time) * 1e-9
         reader.close()
         empty = pathlib.Path(tmp) / "fastdds_defaults.xml"
         empty.write_text(_EMPTY_PROFILE)
-        profiles = {"fastdds_defaults": (str(empty), str(empty)), "g3t_subscriber_only": (str(empty), str(PROFILE_PATH)),
+        profiles = {"fastdds_defaults": (str(empty), str(empty)),
+                    "g3t_subscriber_only": (str(empty), str(PROFILE_PATH)),
                     "g3t_both": (None, None)}
         runs, domain = [], 60 + os.getpid() % 30
         for subscriber in args.subscribers:

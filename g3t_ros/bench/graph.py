@@ -27,8 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def synthetic_problem(n: int, group: str, fix_scale: bool, loop_every: int, loop_span: int, seed: int = 0):
     """Ground-truth poses (n, 4, 4) and edges [(i, j, T_i_j measured, kind)] of a random walk."""
-    from g3t_ros.mapping.pose_graph import invert_similarity, simy3_matrix
     from scipy.spatial.transform import Rotation
+
+    from g3t_ros.geometry import Sim3, simy3
 
     rng = np.random.default_rng(seed)
     poses = [np.eye(4)]
@@ -43,7 +44,7 @@ def synthetic_problem(n: int, group: str, fix_scale: bool, loop_every: int, loop
         if group == "simy3":
             v = np.concatenate([rng.normal(0, 0.01, 3), [rng.normal(0, 0.005)]]
                                + ([] if fix_scale else [[rng.normal(0, 0.002)]]))
-            return T @ simy3_matrix(v)
+            return T @ simy3.matrix(v)
         noise = np.eye(4)
         noise[:3, :3] = Rotation.from_rotvec(rng.normal(0, 0.005, 3)).as_matrix()
         if not fix_scale:
@@ -51,12 +52,15 @@ def synthetic_problem(n: int, group: str, fix_scale: bool, loop_every: int, loop
         noise[:3, 3] = rng.normal(0, 0.01, 3)
         return T @ noise
 
+    def relative(i, j):  # T_i_j from T_world_i, T_world_j
+        return (Sim3.from_matrix(poses[i]).inverse() @ Sim3.from_matrix(poses[j])).matrix()
+
     edges = []
     for j in range(1, n):
-        edges.append((j - 1, j, noisy(invert_similarity(poses[j - 1]) @ poses[j]), "sequential"))
+        edges.append((j - 1, j, noisy(relative(j - 1, j)), "sequential"))
         if j % loop_every == 0 and j - loop_span >= 0:
             i = j - loop_span
-            edges.append((i, j, noisy(invert_similarity(poses[i]) @ poses[j]), "loop"))
+            edges.append((i, j, noisy(relative(i, j)), "loop"))
     return poses, edges
 
 

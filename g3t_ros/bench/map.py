@@ -2,9 +2,10 @@
 
 ``--chunks`` chunk clouds of ``--points / --chunks`` points each (chunk frame) are re-placed by new
 chunk poses (one vectorised similarity per chunk, written straight into the (M,) x, y, z, rgb
-record array a PointCloud2 carries: ``MapAssembly.packed``, ``replace_1m_ms``).  Also timed: inserting one more chunk (voxels already
-occupied are skipped: ``insert_chunk_into_1m_ms``), the full voxel merge that prunes the chunk
-clouds after an optimisation (``merge_1m_ms``) and the memory of the stored map.
+record array a PointCloud2 carries: ``MapAssembly.packed``, ``replace_1m_ms``).  Also timed:
+inserting one more chunk (voxels already occupied are skipped: ``insert_chunk_into_1m_ms``), the
+full voxel merge that prunes the chunk clouds after an optimisation (``merge_1m_ms``) and the
+memory of the stored map.
 """
 from __future__ import annotations
 
@@ -22,8 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def measure(args: argparse.Namespace) -> dict:
+    from g3t_ros.geometry.simy3 import matrix as simy3_matrix
     from g3t_ros.mapping.map_assembly import MapAssembly
-    from g3t_ros.mapping.pose_graph import simy3_matrix
 
     rng = np.random.default_rng(0)
     per_chunk = args.points // args.chunks

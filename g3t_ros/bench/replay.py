@@ -19,7 +19,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 import pathlib
 import subprocess
@@ -58,8 +57,8 @@ rclpy.shutdown()
 
 _SINK = """
 import json, os, sys, time
-from g3t_ros.allocator import keep_freed_memory
-keep_freed_memory()
+from g3t_ros.allocator import tune_process
+tune_process()
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rosgraph_msgs.msg import Clock
@@ -76,7 +75,8 @@ def take(key):
     return count
 lossless = input_qos("lossless", 1)
 for key, msg_type, topic, qos in (("imu", Imu, "/imu", lossless), ("depth", Image, TUM_TOPICS.depth, lossless),
-                                  ("image", Image, TUM_TOPICS.rgb, lossless), ("clock", Clock, "/clock", reliable_qos(10))):
+                                  ("image", Image, TUM_TOPICS.rgb, lossless),
+                                  ("clock", Clock, "/clock", reliable_qos(10))):
     node.create_subscription(msg_type, topic, take(key), qos, event_callbacks=subscription_events())
 executor = SingleThreadedExecutor()
 executor.add_node(node)
@@ -199,20 +199,18 @@ def measure(args: argparse.Namespace) -> dict:
     figures.update(measure_transport(args.transport_stride, args.messages))
     if args.transport_only:
         return figures
-    from g3t_ros.cli import main as g3t
     from g3t_ros.ros.replay import replay
+    from g3t_ros.synth.config import SynthConfig
+    from g3t_ros.synth.dataset import write_dataset
 
     with tempfile.TemporaryDirectory(prefix="g3t_bench_replay_") as tmp:
         bag = args.bag
         if bag is None:
-            with contextlib.redirect_stdout(sys.stderr):  # keep stdout for the figures
-                code = g3t(["synth", f"{tmp}/seq", "--frames", str(args.frames)])
-            if code != 0:
-                raise SystemExit("g3t bench replay: g3t synth failed")
-            bag = pathlib.Path(tmp) / "seq" / "g3t_synth_fr1.bag"
+            bag = write_dataset(pathlib.Path(tmp) / "seq", SynthConfig(frames=args.frames)).bag
         if args.input_floor:
             figures.update(measure_input_floor(bag))
-        metrics = replay(bag, pathlib.Path(tmp) / "run", keyframe_every=5, transport_stride=args.transport_stride,
+        metrics = replay(bag, pathlib.Path(tmp) / "run",
+                         inference_params={"keyframe_every": 5, "transport_stride": args.transport_stride},
                          log=lambda line: print(line, file=sys.stderr))
     r, inf = metrics["replay"], metrics["inference"]
     figures.update(realtime_factor=r["realtime_factor"], bag_seconds=r["bag_seconds"],

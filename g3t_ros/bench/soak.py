@@ -60,9 +60,10 @@ def rss_mb() -> float:
 def soak(keyframes: int, checkpoints: list[int], width: int = 160, height: int = 120, backend: str = "rgbd",
          voxel_size: float = 0.02, archive_max_mb: float = 16.0, align_store_max_mb: float = 16.0) -> dict:
     """Run ``keyframes`` synthetic keyframes through pipeline and mapper; figures at ``checkpoints``."""
+    from g3t_ros.allocator import release_free_heap
     from g3t_ros.backends import make_backend
+    from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.mapping.mapper import Mapper, MapperConfig
-    from g3t_ros.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.synth import SynthConfig, render_sequence
 
     checkpoints = sorted(set(checkpoints) | {keyframes})
@@ -73,14 +74,19 @@ def soak(keyframes: int, checkpoints: list[int], width: int = 160, height: int =
     mapper = Mapper(MapperConfig(voxel_size=voxel_size, align_store_max_mb=align_store_max_mb))
     samples, pending_max, rejected = [], 0, 0
     started, cpu_started = time.perf_counter(), time.process_time()
-    for i in range(keyframes):
-        for pred in pipeline.push(seq[i]):
+
+    def add(preds) -> None:
+        nonlocal rejected
+        for pred in preds:
             rejected += not mapper.add_chunk(pred).accepted
+            release_free_heap()  # as the mapper node does after each chunk
+
+    for i in range(keyframes):
+        add(pipeline.push(seq[i]))
         pending_max = max(pending_max, pipeline.stats["pending_keyframes"])
         if i + 1 in checkpoints:
             samples.append(_sample(i + 1, pipeline, mapper, time.perf_counter() - started))
-    for pred in pipeline.flush():
-        rejected += not mapper.add_chunk(pred).accepted
+    add(pipeline.flush())
     first, last = samples[0], samples[-1]
     stats = mapper.stats
     return {

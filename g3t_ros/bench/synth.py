@@ -1,4 +1,20 @@
-"""Benchmark: synthetic scene rendering speed (see g3t_ros.synth.bench)."""
-from g3t_ros.synth.bench import add_arguments, measure
+"""Benchmark of the synthetic renderer, in the ``g3t bench`` module shape
+(``add_arguments(parser)``, ``measure(args) -> dict``): render-only frames/s at 640x480."""
+from __future__ import annotations
 
-__all__ = ["add_arguments", "measure"]
+import argparse
+
+from g3t_ros.synth.config import SynthConfig
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--frames", type=int, default=90, help="frames to render (default 90)")
+    defaults = SynthConfig()
+    parser.add_argument("--boxes", type=int, default=defaults.boxes, help="furniture boxes (default %(default)s)")
+    parser.add_argument("--seed", type=int, default=defaults.seed, help="scene / path seed (default %(default)s)")
+
+
+def measure(args: argparse.Namespace) -> dict:
+    from g3t_ros.synth.sequence import benchmark_render
+
+    return benchmark_render(SynthConfig(boxes=args.boxes, seed=args.seed), frames=args.frames)

@@ -186,7 +186,8 @@ def chunk_pose_metrics(chunks: list[ChunkPoses], chunk_poses: dict, gt_traj: Tra
         raise EvalError("no sequential chunk has ground truth at its first frame")
     order = np.argsort(stamps)
     stamps = np.array(stamps, dtype=np.int64)[order]
-    metrics = evaluate_trajectories(Trajectory(stamps, np.array(T_est)[order]), Trajectory(stamps, np.array(T_gt)[order]),
+    metrics = evaluate_trajectories(Trajectory(stamps, np.array(T_est)[order]),
+                                    Trajectory(stamps, np.array(T_gt)[order]),
                                     align=align)
     return {k: metrics[k] for k in ("APE_t", "APE_R", "delta_y", "pairs", "align", "scale")}
 

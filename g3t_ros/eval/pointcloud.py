@@ -116,7 +116,8 @@ def _unit(normals: np.ndarray) -> np.ndarray:
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
 
-def unproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def unproject_depth(depth: np.ndarray, K: np.ndarray,
+                    T_world_cam: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Depth (H, W) metres (NaN/<=0 invalid) -> (points (M, 3) in world (or camera) frame, flat pixel ids (M,))."""
     H, W = depth.shape
     v, u = np.indices((H, W))

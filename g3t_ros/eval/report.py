@@ -20,14 +20,10 @@ Outputs (in --out, default RUN_DIR): ``report.md``, ``eval.json`` (evaluate_traj
 """
 from __future__ import annotations
 
-import argparse
 import json
 import pathlib
-import sys
 
 import numpy as np
-
-from g3t_ros.eval.align import ALIGN_MODES
 
 FIGURES = {
     "trajectory": "trajectory_topdown.png",
@@ -39,20 +35,6 @@ FIGURES = {
 
 class ReportError(ValueError):
     """The run directory cannot be reported on (missing or unreadable inputs)."""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("run_dir", help="run directory (trajectory.txt, optional groundtruth.txt, map.ply, chunks.json, metrics.json)")
-    parser.add_argument("--out", default=None, help="where to write report.md and the PNGs (default: RUN_DIR)")
-    parser.add_argument("--align", choices=ALIGN_MODES, default="sim3", help="trajectory alignment (default: sim3)")
-    parser.add_argument("--vertical-axis", choices=("x", "y", "z"), default="z",
-                        help="the ground-truth world's up axis (default: z, as TUM)")
-    parser.add_argument("--max-diff", type=float, default=0.02, metavar="SECONDS",
-                        help="largest stamp difference of an associated pair (default: 0.02)")
-    parser.add_argument("--max-map-points", type=int, default=2_000_000,
-                        help="random subset of the map drawn in the top-down render (default: 2e6)")
-    parser.add_argument("--voxel", type=float, default=0.02,
-                        help="voxel size for ACC/COMP/NC when gt_cloud.ply exists, metres (default: 0.02)")
 
 
 def load_chunks(run_dir: pathlib.Path, run_metrics: dict) -> tuple[list[dict], int]:
@@ -248,18 +230,24 @@ def _markdown(run_dir, summary, rows, run_metrics, figures, notes) -> str:
     if summary is not None:
         lines += ["## Trajectory", "", "| metric | value |", "| --- | --- |",
                   f"| APE_t (RMSE) | {summary['APE_t']:.4f} m |",
-                  f"| APE_t mean / median / max | {summary['APE_t_mean']:.4f} / {summary['APE_t_median']:.4f} / {summary['APE_t_max']:.4f} m |",
+                  f"| APE_t mean / median / max | {summary['APE_t_mean']:.4f} / {summary['APE_t_median']:.4f} / "
+                  f"{summary['APE_t_max']:.4f} m |",
                   f"| APE_R (RMSE) | {summary['APE_R']:.3f} deg |",
-                  f"| delta_y (median vertical error, {summary['vertical_axis']} axis) | {summary['delta_y']:.4f} m |",
+                  f"| delta_y (median vertical error, {summary['vertical_axis']} axis) | {summary['delta_y']:.4f} m "
+                  f"|",
                   f"| alignment | {summary['align']}, scale {summary['scale']:.4f} |",
-                  f"| pose pairs | {summary['pairs']} ({summary['est_poses']} estimated, {summary['gt_poses']} ground truth) |"]
+                  f"| pose pairs | {summary['pairs']} ({summary['est_poses']} estimated, {summary['gt_poses']} ground "
+                  f"truth) |"]
         if "ACC" in summary:
-            lines += [f"| ACC / COMP (mean) | {summary['ACC']:.4f} / {summary['COMP']:.4f} m (voxel {summary['voxel']} m) |",
+            lines += [f"| ACC / COMP (mean) | {summary['ACC']:.4f} / {summary['COMP']:.4f} m (voxel "
+                      f"{summary['voxel']} m) |",
                       f"| NC | {summary['NC']:.4f} |"]
         lines.append("")
     if rows:
-        lines += ["## Chunks", "", "| chunk | kind | pairs | APE_t [m] | delta_y [m] |", "| --- | --- | --- | --- | --- |"]
-        lines += [f"| {r['chunk_id']} | {r['kind']} | {r['pairs']} | {r['APE_t']:.4f} | {r['delta_y']:.4f} |" for r in rows]
+        lines += ["## Chunks", "", "| chunk | kind | pairs | APE_t [m] | delta_y [m] |",
+                  "| --- | --- | --- | --- | --- |"]
+        lines += [f"| {r['chunk_id']} | {r['kind']} | {r['pairs']} | {r['APE_t']:.4f} | {r['delta_y']:.4f} |"
+                  for r in rows]
         lines.append("")
     if run_metrics:
         scalars = {k: v for k, v in run_metrics.items()
@@ -344,17 +332,3 @@ def write_report(run_dir, out_dir=None, align="sim3", vertical_axis="z", max_dif
         (out_dir / "eval.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "report.md").write_text(_markdown(run_dir, summary, rows, run_metrics, figures, notes))
     return {"summary": summary, "figures": figures, "notes": notes, "chunks": rows}
-
-
-def run(args: argparse.Namespace) -> int:
-    from g3t_ros.io.errors import InputError
-
-    try:
-        result = write_report(args.run_dir, args.out, args.align, args.vertical_axis,
-                              int(round(args.max_diff * 1e9)), args.max_map_points, args.voxel)
-    except (OSError, InputError, ValueError) as err:  # ValueError: ReportError, EvalError, bad JSON
-        print(f"g3t report: error: {err}", file=sys.stderr)
-        return 2
-    out = pathlib.Path(args.out or args.run_dir)
-    print(f"wrote {out / 'report.md'} and {', '.join(result['figures'])}")
-    return 0

@@ -11,8 +11,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from g3t_ros.geometry.errors import (DegenerateInputError, GeometryError, InsufficientPointsError,
-                                     NonFiniteInputError, ShapeMismatchError)
+from g3t_ros.geometry.errors import (
+    DegenerateInputError,
+    GeometryError,
+    InsufficientPointsError,
+    NonFiniteInputError,
+    ShapeMismatchError,
+)
 from g3t_ros.geometry.sim3 import Sim3, SimY3
 
 # Relative size below which the second singular value of the cross-covariance (Sim(3)) or the

@@ -7,7 +7,8 @@ Lie algebra coordinates (tangent vectors), both with the exact group exponential
 - Sim(3):   ``xi = [rho (3), omega (3), sigma]`` with ``R = Exp_SO3(omega)``, ``s = e^sigma``,
   ``t = V(omega, sigma) @ rho`` where ``V = int_0^1 e^(sigma u) Exp_SO3(u omega) du``.
 - Sim_y(3): ``xi = [rho (3), theta, sigma]``, the Sim(3) coordinates restricted to
-  ``omega = (0, theta, 0)``; ``theta`` (yaw) is returned in (-pi, pi].
+  ``omega = (0, theta, 0)``; ``theta`` (yaw) is returned in [-pi, pi].  :class:`SimY3` is the
+  value type over :mod:`g3t_ros.geometry.simy3`, which holds the group's math.
 """
 from __future__ import annotations
 
@@ -17,22 +18,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from g3t_ros.geometry import simy3
 from g3t_ros.geometry.errors import GeometryError, NonFiniteInputError, ShapeMismatchError
-
-
-def rot_y(yaw: float) -> np.ndarray:
-    """(3, 3) right-handed rotation by ``yaw`` radians about the y axis."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def yaw_of(R: np.ndarray) -> float:
-    """Yaw (radians, (-pi, pi]) of the y-rotation nearest to ``R`` (Frobenius norm).
-
-    Exact for pure y-rotations: ``yaw_of(rot_y(a)) == a`` (wrapped).
-    """
-    R = np.asarray(R, dtype=np.float64)
-    return math.atan2(R[0, 2] - R[2, 0], R[0, 0] + R[2, 2])
+from g3t_ros.geometry.simy3 import exp_factor, rot_y, yaw_of
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -44,19 +32,15 @@ def skew(v: np.ndarray) -> np.ndarray:
 def _sim3_V(omega: np.ndarray, sigma: float) -> np.ndarray:
     """``V = int_0^1 e^(sigma u) Exp(u omega) du`` in closed form (translation Jacobian of Exp).
 
-    With ``K`` the unit-axis skew matrix and ``I(z) = (e^z - 1) / z`` for ``z = sigma + i theta``:
-    ``V = a0 I + Im(I) K + (a0 - Re(I)) K^2`` where ``a0 = I(sigma)``.
+    With ``K`` the unit-axis skew matrix and ``I(z) = (e^z - 1) / z`` (:func:`simy3.exp_factor`)
+    for ``z = sigma + i theta``: ``V = a0 I + Im(I) K + (a0 - Re(I)) K^2`` where ``a0 = I(sigma)``.
     """
     theta = float(np.linalg.norm(omega))
-    a0 = math.expm1(sigma) / sigma if abs(sigma) > 1e-12 else 1.0 + 0.5 * sigma
+    a0 = float(exp_factor(sigma))
     if theta < 1e-9:  # first order in omega: int_0^1 e^(sigma u) u du
         a1 = ((sigma - 1.0) * math.exp(sigma) + 1.0) / sigma**2 if abs(sigma) > 1e-4 else 0.5 + sigma / 3.0
         return a0 * np.eye(3) + a1 * skew(omega)
-    z = complex(sigma, theta)
-    # e^z - 1 without cancellation: expm1(sigma) cos(theta) - 2 sin^2(theta / 2) + i e^sigma sin(theta)
-    ez_m1 = complex(math.expm1(sigma) * math.cos(theta) - 2.0 * math.sin(0.5 * theta) ** 2,
-                    math.exp(sigma) * math.sin(theta))
-    Iz = ez_m1 / z
+    Iz = complex(exp_factor(complex(sigma, theta)))
     K = skew(omega / theta)
     return a0 * np.eye(3) + Iz.imag * K + (a0 - Iz.real) * (K @ K)
 
@@ -216,6 +200,19 @@ class SimY3:
         """From a 4x4 matrix whose rotation is (nearly) a y-rotation; projected onto Sim_y(3)."""
         return cls.nearest(Sim3.from_matrix(M))
 
+    @classmethod
+    def from_params(cls, p) -> "SimY3":
+        """From :mod:`~g3t_ros.geometry.simy3` parameters ``[tx, ty, tz, yaw, log s]``."""
+        p = np.asarray(p, dtype=np.float64)
+        if p.shape != (5,):
+            raise ShapeMismatchError(f"Sim_y(3) parameters must be (5,), got {p.shape}")
+        return cls(p[3], p[:3], math.exp(p[4]))
+
+    @property
+    def params(self) -> np.ndarray:
+        """(5,) :mod:`~g3t_ros.geometry.simy3` parameters ``[tx, ty, tz, yaw, log s]``."""
+        return np.array([*self.t, self.yaw, math.log(self.s)])
+
     @property
     def R(self) -> np.ndarray:
         return rot_y(self.yaw)
@@ -224,7 +221,7 @@ class SimY3:
         return Sim3(self.R, self.t, self.s)
 
     def matrix(self) -> np.ndarray:
-        return self.to_sim3().matrix()
+        return simy3.matrix(self.params)
 
     def __matmul__(self, other: "SimY3 | Sim3") -> "SimY3 | Sim3":
         """Sim_y(3) @ Sim_y(3) -> SimY3; Sim_y(3) @ Sim(3) -> Sim3."""
@@ -232,21 +229,18 @@ class SimY3:
             return self.to_sim3() @ other
         if not isinstance(other, SimY3):
             return NotImplemented
-        return SimY3(self.yaw + other.yaw, self.s * (self.R @ other.t) + self.t, self.s * other.s)
+        return SimY3.from_params(simy3.compose(self.params, other.params))
 
     def inverse(self) -> "SimY3":
-        return SimY3(-self.yaw, -(self.R.T @ self.t) / self.s, 1.0 / self.s)
+        return SimY3.from_params(simy3.inverse(self.params))
 
     def apply(self, points) -> np.ndarray:
         """Transform (..., 3) points; float32 input gives float32 output."""
         return _apply(self.s * self.R, self.t, points)
 
     def log(self) -> np.ndarray:
-        """(5,) tangent vector ``[rho (3), theta, sigma]``, theta wrapped to (-pi, pi]."""
-        theta = math.atan2(math.sin(self.yaw), math.cos(self.yaw))
-        sigma = math.log(self.s)
-        rho = np.linalg.solve(_sim3_V(np.array([0.0, theta, 0.0]), sigma), self.t)
-        return np.concatenate([rho, [theta, sigma]])
+        """(5,) tangent vector ``[rho (3), theta, sigma]``, theta wrapped to [-pi, pi]."""
+        return simy3.log(self.params)
 
     @classmethod
     def exp(cls, xi) -> "SimY3":
@@ -256,8 +250,7 @@ class SimY3:
             raise ShapeMismatchError(f"Sim_y(3) tangent vector must be (5,), got {xi.shape}")
         if not np.all(np.isfinite(xi)):
             raise NonFiniteInputError("tangent vector holds NaN or inf")
-        theta, sigma = float(xi[3]), float(xi[4])
-        return cls(theta, _sim3_V(np.array([0.0, theta, 0.0]), sigma) @ xi[:3], math.exp(sigma))
+        return cls.from_params(simy3.exp(xi))
 
     @property
     def rotation_angle_deg(self) -> float:

@@ -34,25 +34,6 @@ class BagTopics:
 
 
 TUM_TOPICS = BagTopics()
-_CLI_FIELDS = ("rgb", "depth", "rgb_info", "imu", "tf", "world_frame", "camera_frame")
-
-
-def _option(name: str) -> str:
-    return "--" + name.replace("_", "-") + ("" if name.endswith("_frame") else "-topic")
-
-
-def add_topic_arguments(parser) -> None:
-    """Add --rgb-topic, --depth-topic, --rgb-info-topic, --imu-topic, --tf-topic, --world-frame,
-    --camera-frame (TUM defaults; '' disables a stream) to an argparse parser."""
-    for name in _CLI_FIELDS:
-        parser.add_argument(_option(name), dest=f"topic_{name}", default=getattr(TUM_TOPICS, name),
-                            help=f"default {getattr(TUM_TOPICS, name)}")
-
-
-def topics_from_args(args) -> BagTopics:
-    """The BagTopics chosen with the options of ``add_topic_arguments``."""
-    return BagTopics(**{name: getattr(args, f"topic_{name}") for name in _CLI_FIELDS})
-
 IMAGE = "sensor_msgs/msg/Image"
 CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 IMU = "sensor_msgs/msg/Imu"

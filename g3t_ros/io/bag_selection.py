@@ -44,7 +44,8 @@ class BagSelection:
         have = sorted({c.topic for c in self.reader.connections})
         unknown = [t for t in topics or () if t not in have]
         if unknown:
-            raise MissingTopicsError(f"{self.path}: no topic {', '.join(unknown)}; the bag has: {', '.join(have) or 'none'}")
+            raise MissingTopicsError(f"{self.path}: no topic {', '.join(unknown)}; "
+                                     f"the bag has: {', '.join(have) or 'none'}")
         return [c for c in self.reader.connections if topics is None or c.topic in topics]
 
     def _range(self, start_s: float, duration_s: float | None) -> tuple[int, int | None]:

@@ -12,7 +12,19 @@ import shutil
 import numpy as np
 
 from g3t_ros.geometry.rotations import tq_from_pose
-from g3t_ros.io.bag_layout import CAMERA_INFO, IMAGE, IMU, ROS1, ROS2, STORAGES, TF_TYPES, TUM_TOPICS, BagTopics, frame_name, typestore
+from g3t_ros.io.bag_layout import (
+    CAMERA_INFO,
+    IMAGE,
+    IMU,
+    ROS1,
+    ROS2,
+    STORAGES,
+    TF_TYPES,
+    TUM_TOPICS,
+    BagTopics,
+    frame_name,
+    typestore,
+)
 from g3t_ros.io.encodings import encode_image
 from g3t_ros.io.errors import BagWriteError
 
@@ -71,7 +83,8 @@ class TumBagWriter:
 
     # -- message building -------------------------------------------------------------------
     def _header(self, topic: str, stamp_ns: int, frame_id: str):
-        stamp = self._types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000), nanosec=int(stamp_ns % 1_000_000_000))
+        stamp = self._types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 1_000_000_000),
+                                                           nanosec=int(stamp_ns % 1_000_000_000))
         fields = {"stamp": stamp, "frame_id": frame_name(frame_id, self.fmt)}
         if self.fmt == ROS1:
             fields["seq"] = self._seq.get(topic, 0)
@@ -88,7 +101,8 @@ class TumBagWriter:
     def _image(self, topic: str, stamp_ns: int, array: np.ndarray, encoding: str) -> None:
         data, step = encode_image(array, encoding)
         msg = self._types[IMAGE](
-            header=self._header(topic, stamp_ns, self.topics.optical_frame), height=array.shape[0], width=array.shape[1],
+            header=self._header(topic, stamp_ns, self.topics.optical_frame), height=array.shape[0],
+                                 width=array.shape[1],
             encoding=encoding, is_bigendian=0, step=step, data=np.frombuffer(data, dtype=np.uint8),
         )
         self._write(topic, IMAGE, stamp_ns, msg)
@@ -108,7 +122,8 @@ class TumBagWriter:
         topic = self.topics.depth_info if depth else self.topics.rgb_info
         K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         P = np.hstack([K, np.zeros((3, 1))])
-        roi = self._types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        roi = self._types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
+                                                              do_rectify=False)
         D = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
         matrices = {"D": D, "K": K.ravel(), "R": np.eye(3).ravel(), "P": P.ravel()}
         if self.fmt == ROS2:
@@ -152,5 +167,6 @@ class TumBagWriter:
             rotation=types["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
         )
         return types["geometry_msgs/msg/TransformStamped"](
-            header=self._header(self.topics.tf, stamp_ns, parent), child_frame_id=frame_name(child, self.fmt), transform=transform,
+            header=self._header(self.topics.tf, stamp_ns, parent), child_frame_id=frame_name(child, self.fmt),
+            transform=transform,
         )

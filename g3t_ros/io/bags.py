@@ -29,15 +29,27 @@ from g3t_ros.frame import Frame
 from g3t_ros.geometry.rotations import pose_from_tq
 from g3t_ros.io import readahead
 from g3t_ros.io.association import accel_window, nearest_within, poses_at
-from g3t_ros.io.bag_layout import CAMERA_INFO, IMAGE, IMU, ROS1, ROS2, TF_TYPES, TUM_TOPICS, BagTopics, same_frame, typestore
+from g3t_ros.io.bag_layout import (
+    CAMERA_INFO,
+    IMAGE,
+    IMU,
+    ROS1,
+    ROS2,
+    TF_TYPES,
+    TUM_TOPICS,
+    BagTopics,
+    same_frame,
+    typestore,
+)
+from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, resolve_camera
 from g3t_ros.io.encodings import decode_image, is_depth_encoding
 from g3t_ros.io.errors import BagReadError, ImageDecodeError, InputError, MissingTopicsError, SourceNotFoundError
-from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, resolve_camera
 from g3t_ros.io.trajectory import Trajectory
 
 log = logging.getLogger(__name__)
 
-_EXPECTED_TYPES = {"rgb": {IMAGE}, "depth": {IMAGE}, "rgb_info": {CAMERA_INFO}, "imu": {IMU}, "tf": set(TF_TYPES.values())}
+_EXPECTED_TYPES = {"rgb": {IMAGE}, "depth": {IMAGE}, "rgb_info": {CAMERA_INFO}, "imu": {IMU},
+                   "tf": set(TF_TYPES.values())}
 
 
 def _stamp_ns(header) -> int:
@@ -74,7 +86,8 @@ class BagSource:
     (readable, colour topic present with an Image type) and raises BagReadError subclasses."""
 
     def __init__(self, path: str | pathlib.Path, *, topics: BagTopics = TUM_TOPICS, assoc_tol_s: float = 0.02,
-                 accel_window_s: float = 0.05, intrinsics="auto", gt_max_gap_s: float = 0.05, horizon_s: float = 1.0) -> None:
+                 accel_window_s: float = 0.05, intrinsics="auto", gt_max_gap_s: float = 0.05,
+                 horizon_s: float = 1.0) -> None:
         self.path = pathlib.Path(path)
         self.topics = topics
         self.tol_ns = int(round(assoc_tol_s * 1e9))
@@ -108,7 +121,8 @@ class BagSource:
             wrong = [c.msgtype for c in conns if c.msgtype not in types]
             if wrong:
                 self._reader.close()
-                raise MissingTopicsError(f"{self.path}: topic {topic} has type {wrong[0]}, expected {' or '.join(sorted(types))}")
+                raise MissingTopicsError(f"{self.path}: topic {topic} has type {wrong[0]}, "
+                                         f"expected {' or '.join(sorted(types))}")
             selected[role] = conns
         if not selected["rgb"]:
             have = ", ".join(f"{t} ({m})" for t, m in sorted(self.stats.topics.items())) or "none"
@@ -165,7 +179,8 @@ class BagSource:
                     buf.popleft()
         yield from self._emit(pending, depth_buf, imu_buf, tf_buf)
         if self.stats.frames_without_depth and self._connections["depth"]:
-            log.warning("%s: %d frame(s) without depth within %.3f s", self.path, self.stats.frames_without_depth, self.tol_ns * 1e-9)
+            log.warning("%s: %d frame(s) without depth within %.3f s", self.path, self.stats.frames_without_depth,
+                        self.tol_ns * 1e-9)
 
     def _decode(self, msg, *, depth: bool) -> np.ndarray | None:
         if is_depth_encoding(msg.encoding) != depth:  # raises UnsupportedEncodingError for unknown ones
@@ -181,9 +196,11 @@ class BagSource:
     def _groundtruth(self, msg) -> list[tuple[int, np.ndarray]]:
         out = []
         for tf in msg.transforms:
-            if same_frame(tf.header.frame_id, self.topics.world_frame) and same_frame(tf.child_frame_id, self.topics.camera_frame):
+            if (same_frame(tf.header.frame_id, self.topics.world_frame)
+                    and same_frame(tf.child_frame_id, self.topics.camera_frame)):
                 t, q = tf.transform.translation, tf.transform.rotation
-                out.append((_stamp_ns(tf.header), pose_from_tq(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))))
+                T_world_cam = pose_from_tq(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))
+                out.append((_stamp_ns(tf.header), T_world_cam))
         return out
 
     def _camera_info_K(self, msg) -> tuple[np.ndarray, np.ndarray | None]:
@@ -219,7 +236,8 @@ class BagSource:
             self._last_stamp = stamp
             depth = depth_buf[depth_order[j]][2] if j >= 0 else None
             if depth is not None and depth.shape != rgb.shape[:2]:
-                log.warning("%s: depth %s and colour %s sizes differ at %d ns; depth dropped", self.path, depth.shape, rgb.shape[:2], stamp)
+                log.warning("%s: depth %s and colour %s sizes differ at %d ns; depth dropped", self.path, depth.shape,
+                            rgb.shape[:2], stamp)
                 depth = None
             self.stats.frames_without_depth += depth is None
             mean, samples = accel_window(imu_stamps[imu_order], imu_values, stamp, self.half_window_ns)

@@ -14,16 +14,14 @@ Compression by format: ros1 none|lz4 (bz2 is what this undoes), ros2 none|zstd.
 """
 from __future__ import annotations
 
-import argparse
 import pathlib
 import shutil
-import sys
 import time
 from dataclasses import dataclass, field
 
 from g3t_ros.io import readahead
 from g3t_ros.io.bag_layout import ROS1, ROS2, STORAGES, TF_TYPES, typestore
-from g3t_ros.io.errors import BagReadError, BagWriteError, InputError
+from g3t_ros.io.errors import BagReadError, BagWriteError
 
 COMPRESSIONS = {ROS1: ("none", "lz4"), ROS2: ("none", "zstd")}
 MB = 1e6
@@ -51,8 +49,9 @@ class ConvertStats:
         if d.chunks == 0:
             text += "; the input had no compressed chunks"
         else:
-            text += (f"; {d.chunks} compressed chunks, {d.compressed_bytes / MB:.1f} MB -> {d.payload_bytes / MB:.1f} MB "
-                     f"of payload, {d.payload_bytes / MB / self.seconds:.1f} MB/s; decompression {d.cpu_seconds:.2f} "
+            text += (f"; {d.chunks} compressed chunks, {d.compressed_bytes / MB:.1f} MB -> "
+                     f"{d.payload_bytes / MB:.1f} MB of payload, {d.payload_bytes / MB / self.seconds:.1f} MB/s; "
+                     f"decompression {d.cpu_seconds:.2f} "
                      f"CPU-s on {self.workers} threads (one core {d.payload_bytes / MB / d.cpu_seconds:.1f} MB/s): "
                      f"{self.seconds / self.floor_seconds:.2f}x its floor of {self.floor_seconds:.2f} s")
         return text + "".join(f"\n  left out {t}: {why}" for t, why in self.skipped_topics.items())
@@ -90,7 +89,8 @@ def convert_bag(src: str | pathlib.Path, out: str | pathlib.Path, *, fmt: str = 
     selection = BagSelection(src)
     stats, writer = ConvertStats(workers=readahead.usable_cores()), None
     try:
-        writer = _Ros1Out(out, compression) if fmt == ROS1 else _Ros2Out(out, compression, storage, stats.skipped_topics)
+        writer = (_Ros1Out(out, compression) if fmt == ROS1
+                  else _Ros2Out(out, compression, storage, stats.skipped_topics))
         for conn, bag_ns, raw in selection.messages(stats=stats.decompressed):
             if writer.write(conn, bag_ns, raw):
                 stats.messages += 1
@@ -142,7 +142,8 @@ class _Ros2Out:
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
         self.path, self.store, self.skipped, self.connections = out, typestore(ROS2), skipped, {}
-        self.writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
+        self.writer = Writer(out, version=9,
+                             storage_plugin=StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3)
         if compression == "zstd":
             self.writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
         self.writer.open()
@@ -175,22 +176,3 @@ class _Ros2Out:
     def abort(self) -> None:
         self.writer.abort()
         shutil.rmtree(self.path, ignore_errors=True)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("src", type=pathlib.Path, metavar="IN", help="ROS 1 .bag (bz2, lz4 or plain chunks)")
-    parser.add_argument("out", type=pathlib.Path, metavar="OUT", help="output: FILE.bag (ros1) or a new folder (ros2)")
-    parser.add_argument("--format", choices=(ROS1, ROS2), default=ROS1, help="output format (default ros1)")
-    parser.add_argument("--compression", choices=("none", "lz4", "zstd"), default="none",
-                        help="ros1: none (default) or lz4 chunks; ros2: none or zstd messages")
-    parser.add_argument("--storage", choices=STORAGES, default="sqlite3", help="ROS 2 storage plugin (default sqlite3)")
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        stats = convert_bag(args.src, args.out, fmt=args.format, compression=args.compression, storage=args.storage)
-    except (InputError, OSError, ValueError) as err:
-        print(f"g3t convert-bag: error: {err}", file=sys.stderr)
-        return 2
-    print(stats.summary(args.out))
-    return 0

@@ -76,7 +76,8 @@ def encode_image(array: np.ndarray, encoding: str) -> tuple[bytes, int]:
     """(H, W, 3) uint8 RGB or (H, W) metres -> (little-endian data bytes, step) in ``encoding``.
 
     Depth: no reading (NaN, inf, <= 0) is written as NaN in 32FC1 (REP 118, the TUM bags) and
-    as 0 in 16UC1, which rounds to millimetres and clips at 65535 mm.  mono8 accepts (H, W) uint8 or (H, W, 3) RGB (converted to luma, ITU-R 601).
+    as 0 in 16UC1, which rounds to millimetres and clips at 65535 mm.  mono8 accepts (H, W) uint8
+    or (H, W, 3) RGB (converted to luma, ITU-R 601).
     """
     kind, channels = _layout(encoding)
     array = np.asarray(array)

@@ -7,11 +7,11 @@ The reader accepts any PLY whose first element is ``vertex`` with scalar propert
 """
 from __future__ import annotations
 
-import os
 import pathlib
 
 import numpy as np
 
+from g3t_ros.io.atomic import write_atomic
 from g3t_ros.io.errors import InputError
 
 _PLY_TYPES = {
@@ -27,7 +27,7 @@ class PlyError(InputError, ValueError):
 
 
 def write_ply(path: str | pathlib.Path, xyz: np.ndarray, rgb: np.ndarray | None = None) -> None:
-    """Write points (M, 3) (and colours (M, 3) uint8) atomically: a temporary file, then rename."""
+    """Write points (M, 3) (and colours (M, 3) uint8) atomically (``g3t_ros.io.atomic``)."""
     path = pathlib.Path(path)
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
@@ -52,15 +52,12 @@ def write_ply(path: str | pathlib.Path, xyz: np.ndarray, rgb: np.ndarray | None 
         header += ["property uchar red", "property uchar green", "property uchar blue"]
     header.append("end_header")
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(("\n".join(header) + "\n").encode("ascii"))
-            f.write(data.tobytes())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+    def write(f) -> None:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(data.tobytes())
+
+    write_atomic(path, write)
 
 
 def _parse_header(f, path) -> tuple[str, int, list[tuple[str, str]]]:

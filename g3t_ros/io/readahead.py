@@ -55,7 +55,8 @@ def messages(reader, connections: Collection = (), start: int | None = None, sto
     if workers <= 0 or not bags:
         yield from reader.messages(connections, start, stop)
         return
-    with concurrent.futures.ThreadPoolExecutor(workers, thread_name_prefix="g3t_bag_chunks") as pool, ExitStack() as stack:
+    with concurrent.futures.ThreadPoolExecutor(workers,
+                                               thread_name_prefix="g3t_bag_chunks") as pool, ExitStack() as stack:
         for bag in bags:
             # the connections AnyReader hands this bag's reader, in the same order
             own = [c for c in connections if c.owner is bag] if connections else bag.connections

@@ -20,8 +20,8 @@ import numpy as np
 
 from g3t_ros.frame import Frame
 from g3t_ros.io.association import accel_window, nearest_within, poses_at
-from g3t_ros.io.errors import SourceNotFoundError, TumFormatError
 from g3t_ros.io.cameras import camera_or_default, resolve_camera
+from g3t_ros.io.errors import SourceNotFoundError, TumFormatError
 from g3t_ros.io.trajectory import Trajectory, read_tum_trajectory, seconds_to_ns
 
 log = logging.getLogger(__name__)
@@ -147,11 +147,13 @@ class TumFolder:
             skipped_lines=skipped,
         )
 
-    def frames(self, *, assoc_tol_s: float = 0.02, accel_window_s: float = 0.05, gt_max_gap_s: float = 0.05) -> Iterator[Frame]:
+    def frames(self, *, assoc_tol_s: float = 0.02, accel_window_s: float = 0.05,
+               gt_max_gap_s: float = 0.05) -> Iterator[Frame]:
         """Frames in stamp order, one per readable colour image."""
         depth_idx = nearest_within(self.rgb_stamps_ns, self.depth_stamps_ns, int(round(assoc_tol_s * 1e9)))
         if self.depth_files and (depth_idx < 0).any():
-            log.warning("%s: %d colour image(s) without depth within %.3f s", self.path, int((depth_idx < 0).sum()), assoc_tol_s)
+            log.warning("%s: %d colour image(s) without depth within %.3f s", self.path, int((depth_idx < 0).sum()),
+                        assoc_tol_s)
         poses = poses_at(self.groundtruth, self.rgb_stamps_ns, int(round(gt_max_gap_s * 1e9)))
         half_window_ns = int(round(accel_window_s * 1e9))
         for i, stamp in enumerate(self.rgb_stamps_ns):

@@ -1,3 +1,3 @@
-"""Mapping (ROS-free): keyframes, chunker and loop detection (the inference side), and the
-streaming mapper that consumes ChunkPredictions: chunk store, alignment, the GTSAM pose graph,
-map assembly and persistence (``g3t_ros.mapping.mapper.Mapper``)."""
+"""The mapper side (ROS-free): the streaming mapper that consumes ChunkPredictions
+(``g3t_ros.mapping.mapper.Mapper``): chunk store, alignment, the GTSAM pose graph, map assembly
+and persistence."""

@@ -27,6 +27,7 @@ import zipfile
 import numpy as np
 
 from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.io.atomic import fsync_dir, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -34,28 +35,6 @@ _ARRAYS = ("stamps", "points", "conf", "colors", "T_chunk_cam", "R_grav_cam", "i
 _OPTIONAL = ("depth", "depth_conf")
 _UNREADABLE = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, json.JSONDecodeError)
 KEPT_SNAPSHOTS = 2
-
-
-def _fsync_dir(path: pathlib.Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def write_atomic(path: pathlib.Path, write) -> None:
-    """Call ``write(file)`` on ``<dir>/.tmp-<name>``, fsync, then rename it to ``path``."""
-    tmp = path.with_name(f".tmp-{path.name}")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    _fsync_dir(path.parent)
 
 
 def save_chunk(path: pathlib.Path, pred: ChunkPrediction) -> None:
@@ -215,7 +194,7 @@ class DurableState:
                 with open(path, "rb") as f:
                     os.fsync(f.fileno())
         os.replace(tmp, self._snapshots / f"{seq:08d}")
-        _fsync_dir(self._snapshots)
+        fsync_dir(self._snapshots)
         with self._lock:
             self._snapshot_seq = seq
             self.stats["snapshots_written"] += 1
@@ -242,34 +221,3 @@ class DurableState:
             if seq.isdigit() and cid.lstrip("-").isdigit():
                 out.append((int(seq), path))
         return sorted(out)
-
-
-# ---------------------------------------------------------------------- inference side
-_FRAME_FIELDS = ("rgb", "depth", "accel", "accel_samples", "K", "distortion", "T_world_cam_gt")
-
-
-def save_resume_point(path: str | pathlib.Path, next_chunk_id: int, keyframes: list) -> None:
-    """``InferencePipeline.resume_point()`` as one ``.npz``, written atomically."""
-    arrays = {"next_chunk_id": np.array(int(next_chunk_id)),
-              "stamps": np.array([f.stamp_ns for f in keyframes], np.int64)}
-    for i, frame in enumerate(keyframes):
-        arrays.update({f"{i}_{name}": getattr(frame, name) for name in _FRAME_FIELDS
-                       if getattr(frame, name) is not None})
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(path, lambda f: np.savez(f, **arrays))
-
-
-def load_resume_point(path: str | pathlib.Path) -> tuple[int, list]:
-    """Inverse of ``save_resume_point``: (next chunk id, keyframes); ``MapperStateError`` when unreadable."""
-    from g3t_ros.frame import Frame
-    from g3t_ros.mapping.persistence import MapperStateError
-
-    try:
-        with np.load(path) as npz:
-            frames = [Frame(stamp_ns=int(stamp), **{name: npz[f"{i}_{name}"] for name in _FRAME_FIELDS
-                                                   if f"{i}_{name}" in npz.files})
-                      for i, stamp in enumerate(npz["stamps"])]
-            return int(npz["next_chunk_id"]), frames
-    except (*_UNREADABLE, TypeError) as err:
-        raise MapperStateError(f"{path}: not a readable inference state ({type(err).__name__}: {err})") from err

@@ -101,7 +101,8 @@ class MapAssembly:
         self.add_packed(chunk_id, xyz, pack_rgb(np.asarray(rgb, np.uint8).reshape(-1, 3)))
 
     def add_packed(self, chunk_id: int, xyz: np.ndarray, rgb_packed: np.ndarray) -> None:
-        self.clouds[int(chunk_id)] = (np.ascontiguousarray(xyz, np.float32), np.ascontiguousarray(rgb_packed, np.uint32))
+        self.clouds[int(chunk_id)] = (np.ascontiguousarray(xyz, np.float32),
+                                      np.ascontiguousarray(rgb_packed, np.uint32))
 
     def num_points(self) -> int:
         return sum(len(x) for x, _ in self.clouds.values())

@@ -21,9 +21,6 @@ Defined behaviour for bad input (never an exception out of ``add_chunk``):
 """
 from __future__ import annotations
 
-import ctypes
-import dataclasses
-import functools
 import logging
 import pathlib
 from dataclasses import dataclass, field
@@ -32,114 +29,19 @@ import numpy as np
 
 from g3t_ros.chunk import ChunkPrediction
 from g3t_ros.io.trajectory import Trajectory
-from g3t_ros.mapping.alignment import AlignmentLimits, AlignmentRejected, align_shared_frames, edge_sigmas
+from g3t_ros.mapping.alignment import AlignmentRejected, align_shared_frames, edge_sigmas
 from g3t_ros.mapping.chunk_store import ChunkStore, StoredChunk
+from g3t_ros.mapping.config import MapperConfig
 from g3t_ros.mapping.frames import T_map_world, rigid_from_similarity
 from g3t_ros.mapping.map_assembly import MapAssembly, chunk_cloud
-from g3t_ros.mapping.pose_graph import ROBUST_KERNELS, TIGHT_PRIOR_SIGMA, PoseGraph
+from g3t_ros.mapping.persistence import MapperState, export_outputs, load_state, save_state
+from g3t_ros.mapping.pose_graph import TIGHT_PRIOR_SIGMA, PoseGraph
 
 log = logging.getLogger(__name__)
 
 
-@functools.cache
-def _malloc_trim():
-    """glibc's ``malloc_trim`` (None without glibc)."""
-    try:
-        return ctypes.CDLL("libc.so.6").malloc_trim
-    except (OSError, AttributeError):
-        return None
-
-
-def _release_free_heap() -> None:
-    """Hand the C heap's free pages back to the OS (glibc; a no-op elsewhere), after each chunk:
-    inserting its cloud and a batch solve's map merge allocate and free map-sized temporaries,
-    which glibc would otherwise keep resident (in the 2,000-keyframe soak RSS grew 1.12-1.37x
-    with the live heap flat)."""
-    if _malloc_trim() is not None:
-        _malloc_trim()(0)
-
-
 class MappingError(RuntimeError):
     """The pose graph could not be solved (should not happen with valid edges)."""
-
-
-@dataclass
-class MapperConfig:
-    """Mapper parameters (also the ROS mapper node's parameters).
-
-    mode: "ga" (Sim_y(3) graph, GA-Procrustes), "sim3" (Sim(3) graph, Procrustes) or "auto"
-        (ga for gravity chunks, sim3 for camera chunks; fixed by the first accepted chunk).
-    fix_scale: hold every chunk's scale at 1 (4-DoF / 6-DoF graphs); None = for metric chunks
-        (the strings "auto", "true", "false" are accepted too, for ROS parameters).
-    voxel_size: map voxel edge (map metres); map_conf_rel / map_conf_min: a pixel enters the map
-        when conf > max(map_conf_min, map_conf_rel x median positive conf of its chunk).
-    align_stride: pixel-grid subsampling of the stored pointmaps used for alignment.
-    align_store_max_mb: memory budget of those stored pointmaps (MiB); over it, chunks older than
-        the newest two sequential ones are thinned (duplicate frames, then pixels, then frames; see
-        ``chunk_store``) and the drops counted in ``stats``; 0 = keep everything.
-    align_*: IRLS options and rejection thresholds (see ``alignment.AlignmentLimits``).
-    align_translation: "points" (an edge's translation maps the points' centroid, the paper's
-        Algorithm 1/2) or "cameras" (the centroid of the shared cameras' centres, see
-        ``alignment``: better when the camera mostly rotates in place, e.g. freiburg1_rpy, worse
-        on hand-held paths that translate).
-    sigma_floor, sigma_reference_points: noise model from diagnostics (see ``edge_sigmas``).
-    loop_kernel / loop_kernel_param: M-estimator of edges touching a loop chunk (whitened units).
-    batch_after_loop: full batch LM after a chunk that adds a loop edge (else iSAM2 only).
-    segment_anchor_sigma: prior sigma anchoring a new disconnected segment.
-    """
-
-    mode: str = "auto"
-    fix_scale: bool | None = None
-    voxel_size: float = 0.02
-    map_conf_rel: float = 0.5
-    map_conf_min: float = 0.0
-    align_stride: int = 4
-    align_store_max_mb: float = 256.0
-    align_conf_rel: float = 0.1
-    align_huber_delta: float = 0.1
-    align_min_points: int = 200
-    align_min_inlier_fraction: float = 0.3
-    align_max_residual_rel: float = 0.1
-    align_translation: str = "points"
-    sigma_floor: float = 1e-3
-    sigma_reference_points: int = 1000
-    loop_kernel: str = "cauchy"
-    loop_kernel_param: float = 3.0
-    batch_after_loop: bool = True
-    segment_anchor_sigma: float = 1.0
-    relinearize_threshold: float = 0.01
-    batch_max_iterations: int = 30
-
-    def __post_init__(self) -> None:
-        if isinstance(self.fix_scale, str):
-            choices = {"auto": None, "": None, "true": True, "false": False}
-            if self.fix_scale.lower() not in choices:
-                raise ValueError(f"fix_scale must be auto, true or false, got {self.fix_scale!r}")
-            self.fix_scale = choices[self.fix_scale.lower()]
-        if self.mode not in ("ga", "sim3", "auto"):
-            raise ValueError(f"mode must be 'ga', 'sim3' or 'auto', got {self.mode!r}")
-        if not self.voxel_size > 0 or self.align_stride < 1 or self.align_store_max_mb < 0:
-            raise ValueError("voxel_size must be > 0, align_stride >= 1 and align_store_max_mb >= 0")
-        if self.align_translation not in ("cameras", "points"):
-            raise ValueError(f"align_translation must be 'cameras' or 'points', got {self.align_translation!r}")
-        if self.loop_kernel not in ROBUST_KERNELS:
-            raise ValueError(f"loop_kernel must be one of {ROBUST_KERNELS}, got {self.loop_kernel!r}")
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "MapperConfig":
-        """Build from a dict; unknown keys raise ValueError naming them."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ValueError(f"unknown mapper parameter(s): {', '.join(unknown)}")
-        return cls(**values)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def limits(self) -> AlignmentLimits:
-        return AlignmentLimits(self.align_min_points, self.align_min_inlier_fraction, self.align_max_residual_rel,
-                               self.align_conf_rel, self.align_huber_delta)
 
 
 @dataclass
@@ -216,7 +118,7 @@ class Mapper:
             group = "simy3" if pred.frame == "gravity" else "sim3"
         else:
             group = "simy3" if cfg.mode == "ga" else "sim3"
-        fix_scale = bool(pred.metric) if cfg.fix_scale is None else bool(cfg.fix_scale)
+        fix_scale = bool(pred.metric) if cfg.fixed_scale is None else cfg.fixed_scale
         self.graph = PoseGraph(group, fix_scale=fix_scale, relinearize_threshold=cfg.relinearize_threshold,
                                batch_max_iterations=cfg.batch_max_iterations)
         self.chunk_frame = pred.frame
@@ -262,7 +164,6 @@ class Mapper:
             return report
         self._insert(chunk, accepted, report)
         self._add_cloud(pred)
-        _release_free_heap()
         report.accepted = True
         if is_loop:
             self._counts["loops_accepted"] += 1
@@ -411,21 +312,39 @@ class Mapper:
         return self.assembly.packed(self.chunk_poses())
 
     # ------------------------------------------------------------------ persistence
+    def state(self) -> MapperState:
+        """The state to save (arrays shared with this mapper, not copied)."""
+        return MapperState(self.config.to_dict(), dict(self._counts), self.chunk_frame, self._T_map_world.copy(),
+                           dict(self._parent), self.store.level, dict(self.store.counts),
+                           [chunk for _, chunk in sorted(self.store.chunks.items())], dict(self.assembly.clouds),
+                           self.graph)
+
+    @classmethod
+    def restore(cls, state: MapperState) -> "Mapper":
+        """A mapper continuing from ``state``: it reports the saved poses until the next chunk."""
+        mapper = cls(MapperConfig.from_dict(state.config))
+        mapper._counts.update(state.counts)
+        mapper.chunk_frame = state.chunk_frame
+        mapper._T_map_world = np.array(state.T_map_world)
+        mapper._parent = dict(state.segment_parent)
+        mapper.store.level = state.store_level
+        mapper.store.counts.update(state.store_counts)
+        for chunk in state.chunks:
+            mapper.store.add(chunk, thin=False)
+        for cid, (xyz, rgb_packed) in state.clouds.items():
+            mapper.assembly.add_packed(cid, xyz, rgb_packed)
+        mapper.graph = state.graph
+        return mapper
+
     def save(self, directory: str | pathlib.Path) -> None:
         """Write the whole state atomically to ``directory`` (see ``persistence``)."""
-        from g3t_ros.mapping.persistence import save_mapper
-
-        save_mapper(self, directory)
+        save_state(self.state(), directory)
 
     @classmethod
     def load(cls, directory: str | pathlib.Path) -> "Mapper":
         """A mapper restored from ``save``: same poses, continues where it stopped."""
-        from g3t_ros.mapping.persistence import load_mapper
-
-        return load_mapper(directory)
+        return cls.restore(load_state(directory))
 
     def export(self, directory: str | pathlib.Path) -> dict[str, pathlib.Path]:
         """Write map.ply, trajectory.txt (TUM, T_map_cam) and chunks.json into ``directory``."""
-        from g3t_ros.mapping.persistence import export_outputs
-
         return export_outputs(self, directory)

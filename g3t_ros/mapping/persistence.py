@@ -1,7 +1,7 @@
 """Saving and loading the whole mapper state; writing the user-facing outputs.
 
-State directory layout (written to ``<dir>.tmp-<pid>`` and renamed into place, so a reader sees
-either the old or the new state, never a half-written one):
+State directory layout (``g3t_ros.io.atomic.replace_directory``: a reader sees either the old
+or the new state, never a half-written one):
 
 * ``mapper.json``: format version, configuration, counters, chunk metadata, the graph (group,
   fix_scale, node order, anchors, edges with measurement, sigmas and kernel);
@@ -18,106 +18,116 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import shutil
+from dataclasses import dataclass
 
 import numpy as np
 
+from g3t_ros.io.atomic import replace_directory
 from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
+from g3t_ros.mapping.chunk_store import StoredChunk
+from g3t_ros.mapping.pose_graph import PoseGraph
 
 FORMAT_VERSION = 2
+CHUNK_ARRAYS = ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf")  # StoredChunk's, in its field order
 
 
 class MapperStateError(ValueError):
     """A directory that does not hold a readable mapper state."""
 
 
-def save_mapper(mapper, directory: str | pathlib.Path) -> pathlib.Path:
-    directory = pathlib.Path(directory)
-    graph = mapper.graph
+@dataclass
+class MapperState:
+    """Everything a mapper needs to continue where it stopped (``Mapper.state`` / ``Mapper.restore``).
+
+    config: ``MapperConfig.to_dict()``; counts: the mapper's counters; chunk_frame: "gravity",
+    "camera" or None before the first chunk; T_map_world: (4, 4) rigid; segment_parent: chunk id
+    -> parent in the union-find of connected segments; store_level / store_counts: the chunk
+    store's thinning level and drop counters; chunks: the stored chunks; clouds: chunk id ->
+    (xyz float32 in the chunk frame, rgb packed uint32); graph: the pose graph or None.
+    """
+
+    config: dict
+    counts: dict[str, int]
+    chunk_frame: str | None
+    T_map_world: np.ndarray
+    segment_parent: dict[int, int]
+    store_level: int
+    store_counts: dict[str, int]
+    chunks: list[StoredChunk]
+    clouds: dict[int, tuple[np.ndarray, np.ndarray]]
+    graph: PoseGraph | None
+
+
+def save_state(state: MapperState, directory: str | pathlib.Path) -> pathlib.Path:
     arrays: dict[str, np.ndarray] = {}
-    chunks = []
-    for cid, chunk in sorted(mapper.store.chunks.items()):
-        chunks.append(chunk.meta())
-        for name in ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf", "kept"):
-            arrays[f"chunk{cid}_{name}"] = getattr(chunk, name)
-    for cid, (xyz, rgb) in mapper.assembly.clouds.items():
+    for chunk in state.chunks:
+        for name in (*CHUNK_ARRAYS, "kept"):
+            arrays[f"chunk{chunk.chunk_id}_{name}"] = getattr(chunk, name)
+    for cid, (xyz, rgb) in state.clouds.items():
         arrays[f"cloud{cid}_xyz"], arrays[f"cloud{cid}_rgb"] = xyz, rgb
-    state = {"format_version": FORMAT_VERSION, "config": mapper.config.to_dict(), "counts": mapper._counts,
-             "chunk_frame": mapper.chunk_frame, "T_map_world": mapper._T_map_world.tolist(),
-             "parent": {str(k): v for k, v in mapper._parent.items()}, "chunks": chunks, "graph": None,
-             "store": {"level": mapper.store.level, "counts": mapper.store.counts}}
+    doc = {"format_version": FORMAT_VERSION, "config": state.config, "counts": state.counts,
+           "chunk_frame": state.chunk_frame, "T_map_world": state.T_map_world.tolist(),
+           "parent": {str(k): v for k, v in state.segment_parent.items()},
+           "chunks": [chunk.meta() for chunk in state.chunks], "graph": None,
+           "store": {"level": state.store_level, "counts": state.store_counts}}
+    graph = state.graph
     if graph is not None:
         for cid in graph.nodes:
             arrays[f"pose{cid}"] = graph.raw_pose(cid)
-        state["graph"] = {
+        doc["graph"] = {
             "group": graph.group, "fix_scale": graph.fix_scale, "nodes": graph.nodes,
             "anchors": [[cid, T.tolist(), sigma] for cid, (T, sigma) in graph.anchors.items()],
             "edges": [{"i": e.i, "j": e.j, "T_i_j": e.T_i_j.tolist(), "sigmas": e.sigmas.tolist(),
                        "robust": e.robust, "kind": e.kind, "kernel": e.kernel, "kernel_param": e.kernel_param}
                       for e in graph.edges],
         }
-    directory.parent.mkdir(parents=True, exist_ok=True)
-    tmp = directory.with_name(f"{directory.name}.tmp-{os.getpid()}")
-    old = directory.with_name(f"{directory.name}.old-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+
+    def fill(tmp: pathlib.Path) -> None:
         np.savez(tmp / "arrays.npz", **arrays)
-        (tmp / "mapper.json").write_text(json.dumps(state, indent=1))
-        if directory.exists():
-            directory.rename(old)
-        tmp.rename(directory)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.rmtree(old, ignore_errors=True)
-    return directory
+        (tmp / "mapper.json").write_text(json.dumps(doc, indent=1))
+
+    return replace_directory(directory, fill)
 
 
-def load_mapper(directory: str | pathlib.Path):
-    from g3t_ros.mapping.chunk_store import StoredChunk
-    from g3t_ros.mapping.mapper import Mapper, MapperConfig
-    from g3t_ros.mapping.pose_graph import PoseGraph
-
+def load_state(directory: str | pathlib.Path) -> MapperState:
     directory = pathlib.Path(directory)
     try:
-        state = json.loads((directory / "mapper.json").read_text())
+        doc = json.loads((directory / "mapper.json").read_text())
         with np.load(directory / "arrays.npz") as npz:
             arrays = {name: npz[name] for name in npz.files}
     except (OSError, ValueError) as err:
         raise MapperStateError(f"{directory}: not a mapper state ({err})") from err
-    if state.get("format_version") != FORMAT_VERSION:
-        raise MapperStateError(f"{directory}: unsupported format version {state.get('format_version')}")
-    mapper = Mapper(MapperConfig.from_dict(state["config"]))
-    mapper._counts.update(state["counts"])
-    mapper.chunk_frame = state["chunk_frame"]
-    mapper._T_map_world = np.array(state["T_map_world"])
-    mapper._parent = {int(k): int(v) for k, v in state["parent"].items()}
-    mapper.store.level = state["store"]["level"]
-    mapper.store.counts.update(state["store"]["counts"])
-    for meta in state["chunks"]:
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise MapperStateError(f"{directory}: unsupported format version {doc.get('format_version')}")
+    chunks = []
+    for meta in doc["chunks"]:
         cid = meta["chunk_id"]
-        mapper.store.add(StoredChunk(cid, meta["kind"], meta["frame"], meta["metric"],
-                                     *(arrays[f"chunk{cid}_{n}"] for n in ("stamps", "T_chunk_cam", "R_grav_cam",
-                                                                            "points", "conf")),
-                                     info=meta["info"], kept=arrays[f"chunk{cid}_kept"], grid=meta["grid"],
-                                     level=meta["level"]), thin=False)
-        if f"cloud{cid}_xyz" in arrays:
-            mapper.assembly.add_packed(cid, arrays[f"cloud{cid}_xyz"], arrays[f"cloud{cid}_rgb"])
-    g = state["graph"]
-    if g is not None:
-        cfg = mapper.config
-        graph = PoseGraph(g["group"], fix_scale=g["fix_scale"], relinearize_threshold=cfg.relinearize_threshold,
-                          batch_max_iterations=cfg.batch_max_iterations)
-        for cid in g["nodes"]:
-            graph.add_node(cid, arrays[f"pose{cid}"])
-        for cid, T, sigma in g["anchors"]:
-            graph.add_anchor(cid, np.array(T), sigma)
-        for e in g["edges"]:
-            graph.add_edge(e["i"], e["j"], np.array(e["T_i_j"]), e["sigmas"], robust=e["robust"], kind=e["kind"],
-                           kernel=e["kernel"], kernel_param=e["kernel_param"])
-        mapper.graph = graph
-    return mapper
+        chunks.append(StoredChunk(cid, meta["kind"], meta["frame"], meta["metric"],
+                                  *(arrays[f"chunk{cid}_{n}"] for n in CHUNK_ARRAYS),
+                                  info=meta["info"], kept=arrays[f"chunk{cid}_kept"], grid=meta["grid"],
+                                  level=meta["level"]))
+    clouds = {c.chunk_id: (arrays[f"cloud{c.chunk_id}_xyz"], arrays[f"cloud{c.chunk_id}_rgb"])
+              for c in chunks if f"cloud{c.chunk_id}_xyz" in arrays}
+    return MapperState(doc["config"], doc["counts"], doc["chunk_frame"], np.array(doc["T_map_world"]),
+                       {int(k): int(v) for k, v in doc["parent"].items()}, doc["store"]["level"],
+                       doc["store"]["counts"], chunks, clouds, _load_graph(doc["graph"], doc["config"], arrays))
+
+
+def _load_graph(g: dict | None, config: dict, arrays: dict[str, np.ndarray]) -> PoseGraph | None:
+    """The graph rebuilt with the saved estimate as its linearisation point."""
+    if g is None:
+        return None
+    graph = PoseGraph(g["group"], fix_scale=g["fix_scale"], relinearize_threshold=config["relinearize_threshold"],
+                      batch_max_iterations=config["batch_max_iterations"])
+    for cid in g["nodes"]:
+        graph.add_node(cid, arrays[f"pose{cid}"])
+    for cid, T, sigma in g["anchors"]:
+        graph.add_anchor(cid, np.array(T), sigma)
+    for e in g["edges"]:
+        graph.add_edge(e["i"], e["j"], np.array(e["T_i_j"]), e["sigmas"], robust=e["robust"], kind=e["kind"],
+                       kernel=e["kernel"], kernel_param=e["kernel_param"])
+    return graph
 
 
 def chunk_summary(mapper) -> list[dict]:

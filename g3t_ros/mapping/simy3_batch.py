@@ -3,10 +3,11 @@
 GTSAM's LM calls a Python ``CustomFactor`` callback per factor per linearisation and per error
 evaluation (about 60 us each here), which makes a 300-chunk batch solve take seconds.  This
 solver minimises exactly the same objective as the GTSAM graph built by ``PoseGraph`` -- the
-between residuals ``Log(Z^-1 P_i^-1 P_j)`` of ``simy3_between_error`` (same parameters, same
-whitening, the same Cauchy / Huber kernels on the whitened residual norm) plus the vector-space
-anchor priors -- with all edges evaluated at once in numpy and the sparse normal equations solved
-by SuperLU.  ``test_pose_graph`` checks it against GTSAM's LM.
+between residuals ``Log(Z^-1 P_i^-1 P_j)`` of :func:`g3t_ros.geometry.simy3.between`, which the
+graph's factors call too (same parameters, same whitening, the same Cauchy / Huber kernels on the
+whitened residual norm) plus the vector-space anchor priors -- with all edges evaluated at once
+and the sparse normal equations solved by SuperLU.  ``test_pose_graph`` checks it against
+GTSAM's LM.
 """
 from __future__ import annotations
 
@@ -14,67 +15,9 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from g3t_ros.geometry.simy3 import between
+
 SUPPORTED_KERNELS = ("cauchy", "huber")
-
-
-def _f(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vectorised f(a) = a / (e^a - 1) and f'(a) (complex), series near 0."""
-    small = np.abs(a) < 1e-4
-    safe = np.where(small, 1.0, a)
-    ea = np.exp(safe)
-    den = ea - 1.0
-    f = np.where(small, 1.0 - a / 2.0 + a * a / 12.0, safe / den)
-    df = np.where(small, -0.5 + a / 6.0, (den - safe * ea) / (den * den))
-    return f, df
-
-
-def between_residuals(vi: np.ndarray, vj: np.ndarray, z: np.ndarray):
-    """(E, n) parameters -> residuals (E, n) and Jacobians (E, n, n) w.r.t. vi and vj; the
-    vectorised twin of ``pose_graph.simy3_between_error`` (same conventions)."""
-    E, n = vi.shape
-    scaled = n > 4
-    zeros = np.zeros(E)
-    lam_i, lam_j, lam_z = (vi[:, 4], vj[:, 4], z[:, 4]) if scaled else (zeros, zeros, zeros)
-    si_inv, sz_inv = np.exp(-lam_i), np.exp(-lam_z)
-    rot_i, rot_z = np.exp(-1j * vi[:, 3]), np.exp(-1j * z[:, 3])
-    dw = (vj[:, 2] - vi[:, 2]) + 1j * (vj[:, 0] - vi[:, 0])
-    q_w = si_inv * rot_i * dw
-    q_y = si_inv * (vj[:, 1] - vi[:, 1])
-    a_w = sz_inv * rot_z
-    te_w = a_w * (q_w - (z[:, 2] + 1j * z[:, 0]))
-    te_y = sz_inv * (q_y - z[:, 1])
-    th_e = np.remainder(vj[:, 3] - vi[:, 3] - z[:, 3] + np.pi, 2 * np.pi) - np.pi
-    lam_e = lam_j - lam_i - lam_z
-    fa, dfa = _f(lam_e + 1j * th_e)
-    if scaled:
-        g, dg = _f(lam_e + 0j)
-        g, dg = g.real, dg.real
-    else:
-        g, dg = np.ones(E), np.full(E, -0.5)
-    u_w = te_w * fa
-    r = np.stack([u_w.imag, te_y * g, u_w.real, th_e] + ([lam_e] if scaled else []), axis=1)
-    Ji = np.zeros((E, n, n))
-    Jj = np.zeros((E, n, n))
-    m_w = a_w * si_inv * rot_i * fa
-    mr, mi = m_w.real, m_w.imag
-    Jj[:, 0, 0], Jj[:, 0, 2], Jj[:, 2, 0], Jj[:, 2, 2] = mr, mi, -mi, mr
-    Jj[:, 1, 1] = sz_inv * si_inv * g
-    for row, col in ((0, 0), (0, 2), (2, 0), (2, 2), (1, 1)):
-        Ji[:, row, col] = -Jj[:, row, col]
-    d_th_i = a_w * (-1j) * q_w * fa
-    du_dth = te_w * dfa * 1j
-    Ji[:, 0, 3], Ji[:, 2, 3] = (d_th_i - du_dth).imag, (d_th_i - du_dth).real
-    Jj[:, 0, 3], Jj[:, 2, 3] = du_dth.imag, du_dth.real
-    Jj[:, 3, 3], Ji[:, 3, 3] = 1.0, -1.0
-    if scaled:
-        du_dlam = te_w * dfa
-        d_lam_i_w = -a_w * q_w * fa - du_dlam
-        Ji[:, 0, 4], Ji[:, 2, 4] = d_lam_i_w.imag, d_lam_i_w.real
-        Jj[:, 0, 4], Jj[:, 2, 4] = du_dlam.imag, du_dlam.real
-        Ji[:, 1, 4] = -sz_inv * q_y * g - te_y * dg
-        Jj[:, 1, 4] = te_y * dg
-        Jj[:, 4, 4], Ji[:, 4, 4] = 1.0, -1.0
-    return r, Ji, Jj
 
 
 def _robust(e: np.ndarray, kernel: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,7 +64,7 @@ class Simy3Problem:
         self._E = E
 
     def cost(self, x: np.ndarray) -> float:
-        r, _, _ = between_residuals(x[self.ei], x[self.ej], self.z) if self._E else (np.zeros((0, self.n)), 0, 0)
+        r, _, _ = between(x[self.ei], x[self.ej], self.z, jacobians=False)
         e = np.linalg.norm(r * self.inv_sigma, axis=1)
         c, _ = _robust(e, self.kernel, self.k)
         ra = (x[self.an] - self.am) * self.a_inv_sigma[:, None]
@@ -129,7 +72,7 @@ class Simy3Problem:
 
     def normal_equations(self, x: np.ndarray):
         n = self.n
-        r, Ji, Jj = between_residuals(x[self.ei], x[self.ej], self.z)
+        r, Ji, Jj = between(x[self.ei], x[self.ej], self.z)
         rw = r * self.inv_sigma
         Jiw, Jjw = Ji * self.inv_sigma[:, :, None], Jj * self.inv_sigma[:, :, None]
         e = np.linalg.norm(rw, axis=1)
@@ -155,7 +98,7 @@ def levenberg_marquardt(problem: Simy3Problem, x0: np.ndarray, max_iterations: i
     x = np.array(x0, dtype=float)
     lam = lambda0
     iterations = 0
-    for iterations in range(1, max_iterations + 1):
+    for iterations in range(1, max_iterations + 1):  # noqa: B007 (the count is reported after the loop)
         H, g, cost = problem.normal_equations(x)
         diag = np.maximum(H.data[problem._diag_pos], 1e-12)
         improved = False

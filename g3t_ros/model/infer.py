@@ -19,9 +19,7 @@ published default), coloured by the input.  CPU runs fp32; CUDA as ``prepare_for
 """
 from __future__ import annotations
 
-import argparse
 import pathlib
-import sys
 
 import numpy as np
 
@@ -30,16 +28,6 @@ PLY_CONF_FACTOR = 0.75
 
 class InferInputError(ValueError):
     """IMAGES that cannot be fed to the network."""
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("checkpoint", help="model folder (config.json + model.safetensors), .safetensors or .pt")
-    parser.add_argument("images", help="folder of images, or a .npy (S, 3, H, W) float array in [0, 1]")
-    parser.add_argument("--out", required=True, help="output .npz")
-    parser.add_argument("--device", default="auto", help="auto | cpu | cuda[:i]")
-    parser.add_argument("--model", default="g3t", choices=("g3t", "vggt"))
-    parser.add_argument("--size", default="1b", help="model size of the checkpoint (1b | tiny)")
-    parser.add_argument("--ply", default=None, metavar="PATH", help="also write the confident world points here")
 
 
 def load_images(source: str | pathlib.Path) -> tuple[np.ndarray, list[str]]:
@@ -89,36 +77,3 @@ def write_confident_ply(path: str | pathlib.Path, images: np.ndarray, points: np
     colors = np.round(images.transpose(0, 2, 3, 1) * 255).astype(np.uint8)
     write_ply(path, points[keep], colors[keep])
     return int(keep.sum())
-
-
-def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from g3t_ros.io.errors import InputError
-    from g3t_ros.model.checkpoint import CheckpointError
-    from g3t_ros.model.factory import resolve_device
-    from g3t_ros.model.inference import load_for_inference, run_network
-
-    try:
-        images, names = load_images(args.images)
-        device = resolve_device(args.device)
-        model, report = load_for_inference(args.model, args.size, args.checkpoint, device)
-    except (InputError, InferInputError, CheckpointError, ValueError) as exc:
-        print(f"g3t infer: {exc}", file=sys.stderr)
-        return 2
-    print(report.summary())
-    try:
-        out = run_network(model, images, device)
-    except torch.OutOfMemoryError as exc:
-        print(f"g3t infer: out of memory on {device} for {len(images)} images at "
-              f"{images.shape[3]}x{images.shape[2]}: use fewer ({exc})", file=sys.stderr)
-        return 1
-    out.update(decode(args.model, out, *images.shape[2:]), image_names=np.array(names))
-    out_path = pathlib.Path(args.out)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out_path, **out)
-    print(f"{len(images)} images at {images.shape[3]}x{images.shape[2]} on {device} -> {out_path}")
-    if args.ply:
-        n = write_confident_ply(args.ply, images, out["world_points"], out["world_points_conf"])
-        print(f"{n} confident points -> {args.ply}")
-    return 0

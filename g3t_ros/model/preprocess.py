@@ -100,7 +100,8 @@ def preprocess_images(rgbs: Sequence[np.ndarray]) -> Preprocessed:
                 f"-> network {maps[0].net_hw[1]}x{maps[0].net_hw[0]}, image {i} is {rgb.shape[1]}x{rgb.shape[0]} "
                 f"-> {m.net_hw[1]}x{m.net_hw[0]}; use one aspect ratio per chunk")
         resized_h = int(round(m.src_hw[0] * m.scale_y))
-        out = np.asarray(Image.fromarray(np.ascontiguousarray(rgb)).resize((m.net_hw[1], resized_h), Image.Resampling.BICUBIC))
+        resized = Image.fromarray(np.ascontiguousarray(rgb)).resize((m.net_hw[1], resized_h), Image.Resampling.BICUBIC)
+        out = np.asarray(resized)
         colors.append(out[m.crop_top:m.crop_top + m.net_hw[0]])
         maps.append(m)
     colors_arr = np.ascontiguousarray(np.stack(colors))

@@ -21,11 +21,18 @@ import array
 import json
 import re
 
+import cv2
 import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion
+from nav_msgs.msg import Path
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2, PointField
+from std_msgs.msg import Header, String
 
-from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.chunk import ChunkPrediction, ChunkValidationError
 from g3t_ros.geometry.rotations import pose_from_tq, tq_from_pose
 from g3t_ros.io.encodings import decode_image, encode_image
+from g3t_ros.io.errors import ImageDecodeError
 
 CHUNK_FRAME_PREFIX = "g3t_chunk_"
 _CHUNK_FRAME_RE = re.compile(rf"^{CHUNK_FRAME_PREFIX}(\d+)$")
@@ -49,14 +56,11 @@ def stamp_to_ns(stamp) -> int:
 
 def ns_to_stamp(ns: int):
     """int nanoseconds (>= 0) -> builtin_interfaces/Time."""
-    from builtin_interfaces.msg import Time
-
     sec, nanosec = divmod(int(ns), NS_PER_S)
     return Time(sec=sec, nanosec=nanosec)
 
 
 def make_header(stamp_ns: int, frame_id: str):
-    from std_msgs.msg import Header
 
     return Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
 
@@ -88,8 +92,6 @@ def image_to_numpy(msg) -> np.ndarray:
 
 def numpy_to_image(pixels: np.ndarray, encoding: str, stamp_ns: int, frame_id: str = ""):
     """(H, W, 3) uint8 RGB or (H, W) metres -> sensor_msgs/Image in ``encoding``."""
-    from sensor_msgs.msg import Image
-
     data, step = encode_image(pixels, encoding)
     return Image(header=make_header(stamp_ns, frame_id), height=int(pixels.shape[0]),
                  width=int(pixels.shape[1]), encoding=encoding, is_bigendian=0, step=step,
@@ -103,9 +105,7 @@ def compressed_to_numpy(msg, depth: bool = False) -> np.ndarray:
     compressedDepth convention without its 12-byte header is not supported) -> (H, W) float32
     metres, NaN where 0.
     """
-    import cv2
 
-    from g3t_ros.io.errors import ImageDecodeError
 
     buf = np.frombuffer(msg.data, dtype=np.uint8)
     pixels = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED if depth else cv2.IMREAD_COLOR) if buf.size else None
@@ -113,7 +113,8 @@ def compressed_to_numpy(msg, depth: bool = False) -> np.ndarray:
         raise ImageDecodeError(f"cannot decode compressed image of format {msg.format!r} ({buf.size} bytes)")
     if depth:
         if pixels.ndim != 2 or pixels.dtype != np.uint16:
-            raise ImageDecodeError(f"compressed depth must be a 16-bit single-channel PNG, got {pixels.dtype} {pixels.shape}")
+            raise ImageDecodeError(f"compressed depth must be a 16-bit single-channel PNG, got {pixels.dtype} "
+                                   f"{pixels.shape}")
         metres = pixels.astype(np.float32) / np.float32(1000.0)
         metres[pixels == 0] = np.nan
         return metres
@@ -122,9 +123,6 @@ def compressed_to_numpy(msg, depth: bool = False) -> np.ndarray:
 
 def numpy_to_compressed(rgb: np.ndarray, stamp_ns: int, frame_id: str = "", fmt: str = "jpeg"):
     """(H, W, 3) uint8 RGB -> sensor_msgs/CompressedImage (``fmt`` 'jpeg' or 'png')."""
-    import cv2
-    from sensor_msgs.msg import CompressedImage
-
     ok, buf = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
         raise MessageError(f"cv2.imencode failed for format {fmt!r}")
@@ -164,8 +162,6 @@ def imu_to_accel(msg) -> np.ndarray:
 
 def pose_msg(T: np.ndarray):
     """(4, 4) rigid pose -> geometry_msgs/Pose (rotation part must be orthonormal)."""
-    from geometry_msgs.msg import Point, Pose, Quaternion
-
     t, q = tq_from_pose(T)
     return Pose(position=Point(x=float(t[0]), y=float(t[1]), z=float(t[2])),
                 orientation=Quaternion(x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])))
@@ -178,7 +174,6 @@ def pose_to_matrix(pose) -> np.ndarray:
 
 
 def pose_stamped(T: np.ndarray, stamp_ns: int, frame_id: str):
-    from geometry_msgs.msg import PoseStamped
 
     return PoseStamped(header=make_header(stamp_ns, frame_id), pose=pose_msg(T))
 
@@ -192,8 +187,6 @@ def rotation_stamped(R: np.ndarray, stamp_ns: int, frame_id: str):
 
 def path_msg(stamps_ns: np.ndarray, T: np.ndarray, frame_id: str, header_stamp_ns: int | None = None):
     """(N,) stamps and (N, 4, 4) poses -> nav_msgs/Path; header stamp defaults to the first stamp."""
-    from nav_msgs.msg import Path
-
     stamps_ns = np.asarray(stamps_ns, dtype=np.int64)
     if header_stamp_ns is None:
         header_stamp_ns = int(stamps_ns[0]) if stamps_ns.size else 0
@@ -211,7 +204,6 @@ def path_to_arrays(msg) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------- point clouds
 
 def _point_fields(names: tuple[str, ...]):
-    from sensor_msgs.msg import PointField
 
     return [PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate(names)]
 
@@ -233,7 +225,6 @@ def unpack_rgb(packed: np.ndarray) -> np.ndarray:
 
 
 def _cloud_msg(structured: np.ndarray, names: tuple[str, ...], stamp_ns: int, frame_id: str):
-    from sensor_msgs.msg import PointCloud2
 
     height, width = structured.shape
     point_step = 4 * len(names)
@@ -248,7 +239,6 @@ def cloud_to_structured(msg, names: tuple[str, ...]) -> np.ndarray:
 
     Any field order, offsets and padding are accepted; raises MessageError for missing or
     non-float32 fields, big-endian data or a data size that does not match."""
-    from sensor_msgs.msg import PointField
 
     fields = {f.name: f for f in msg.fields}
     missing = [n for n in names if n not in fields]
@@ -266,7 +256,8 @@ def cloud_to_structured(msg, names: tuple[str, ...]) -> np.ndarray:
     if any(b - a < 4 for a, b in zip(offsets, offsets[1:])):
         raise MessageError(f"PointCloud2 fields {list(names)} overlap (offsets {offsets})")
     if row_step < point_step * width or len(msg.data) != row_step * height:
-        raise MessageError(f"PointCloud2 data is {len(msg.data)} bytes, expected row_step {row_step} x height {height}"
+        raise MessageError(f"PointCloud2 data is {len(msg.data)} bytes, expected row_step {row_step} x height "
+                           f"{height}"
                            f" with row_step >= point_step {point_step} x width {width}")
     dtype = np.dtype({"names": list(names), "formats": ["<f4"] * len(names),
                       "offsets": [int(fields[n].offset) for n in names], "itemsize": point_step})
@@ -335,7 +326,6 @@ def _json_default(value):
 
 
 def chunk_info_msg(pred: ChunkPrediction, stride: int = 1):
-    from std_msgs.msg import String
 
     return String(data=chunk_info_json(pred, stride))
 
@@ -355,10 +345,10 @@ def chunk_from_messages(points_msg, poses_msg, info_msg) -> ChunkPrediction:
     """The three chunk messages (same header) -> a validated ChunkPrediction (no depth).
 
     Raises MessageError when the messages do not belong together or do not fit the contract."""
-    from g3t_ros.chunk import ChunkValidationError
 
     frame_id = points_msg.header.frame_id
-    if poses_msg.header.frame_id != frame_id or stamp_to_ns(poses_msg.header.stamp) != stamp_to_ns(points_msg.header.stamp):
+    same_stamp = stamp_to_ns(poses_msg.header.stamp) == stamp_to_ns(points_msg.header.stamp)
+    if poses_msg.header.frame_id != frame_id or not same_stamp:
         raise MessageError(f"chunk points ({frame_id}) and poses ({poses_msg.header.frame_id}) headers differ")
     chunk_id = chunk_id_of(frame_id)
     try:

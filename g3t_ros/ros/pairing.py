@@ -16,7 +16,8 @@ image at stamp t is released once nothing better can still arrive for it:
 Images are released in stamp order.  A depth image that no colour image within the tolerance
 claimed is reported as ``depth_unmatched`` once it can no longer be claimed; images released
 without depth / accelerometer data, or because a stream went quiet, are reported too.
-``report(key, text)`` receives each event (default: count it in ``counters``).
+``report(name, text)`` receives each event, named by a ``PairingCounter`` (default: count it
+in ``counters``).
 Payloads are opaque (the node stores undecoded messages and decodes only what it uses).
 """
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from g3t_ros.io.association import accel_window
+from g3t_ros.ros.counters import Counts, PairingCounter
 
 _KEEP_NS = 2_000_000_000  # depth / accelerometer history kept beyond what pending images need
 MAX_PENDING_S = 10.0  # default bound on the colour stamps waiting for a lagging stream
@@ -66,12 +68,11 @@ class FramePairer:
         self._accel_stamps: deque[int] = deque()
         self._accel_values: deque[np.ndarray] = deque()
         self._depth_arrived = self._accel_arrived = -float("inf")  # wall time of each stream's newest message
-        self.counters = {"depth_unmatched": 0, "images_without_depth": 0, "images_without_imu": 0,
-                         "pairing_timeouts": 0, "pairing_overflow": 0}
+        self.counters = Counts(PairingCounter)
         self._report = report or self._count
 
-    def _count(self, key: str, text: str) -> None:
-        self.counters[key] += 1
+    def _count(self, name: PairingCounter, text: str) -> None:
+        self.counters.add(name)
 
     @property
     def pending(self) -> int:
@@ -102,10 +103,12 @@ class FramePairer:
             if not (flush or overflow or (depth_ready and imu_ready)):
                 break
             self._pending.popleft()
-            timed_out = not flush and not overflow and not (self._depth_settled(stamp) and self._imu_settled(stamp))
+            settled = self._depth_settled(stamp) and self._imu_settled(stamp)
+            timed_out = not flush and not overflow and not settled
             if overflow and not flush:
-                self._report("pairing_overflow", f"image at {stamp} ns waited for {self.max_pending_ns / 1e9:g} s "
-                                                 "of colour stamps: a depth / IMU stream lags further; used as is")
+                self._report(PairingCounter.PAIRING_OVERFLOW, f"image at {stamp} ns waited for "
+                             f"{self.max_pending_ns / 1e9:g} s of colour stamps: a depth / IMU stream lags "
+                             "further; used as is")
             out.append(self._pair(stamp, payload, timed_out))
         self._prune()
         return out
@@ -118,12 +121,13 @@ class FramePairer:
         return not self.use_depth or (bool(self._depths) and self._depths[-1].stamp_ns >= stamp)
 
     def _imu_settled(self, stamp: int) -> bool:
-        return not self.use_imu or (bool(self._accel_stamps) and self._accel_stamps[-1] >= stamp + self.imu_half_window_ns)
+        return not self.use_imu or (bool(self._accel_stamps)
+                                    and self._accel_stamps[-1] >= stamp + self.imu_half_window_ns)
 
     def _pair(self, stamp: int, payload: Any, timed_out: bool) -> Paired:
         if timed_out:
-            self._report("pairing_timeouts", f"image at {stamp} ns: its depth / IMU stream was quiet for "
-                                             f"{self.timeout_s} s; used as is")
+            self._report(PairingCounter.PAIRING_TIMEOUTS, f"image at {stamp} ns: its depth / IMU stream was "
+                         f"quiet for {self.timeout_s} s; used as is")
         depth = None
         near = [d for d in self._depths if abs(d.stamp_ns - stamp) <= self.depth_tol_ns]
         for d in near:
@@ -131,15 +135,15 @@ class FramePairer:
         if near:
             depth = min(near, key=lambda d: abs(d.stamp_ns - stamp)).payload
         elif self.use_depth:
-            self._report("images_without_depth", f"image at {stamp} ns: no depth within "
-                                                 f"{self.depth_tol_ns / 1e6:g} ms; used without depth")
+            self._report(PairingCounter.IMAGES_WITHOUT_DEPTH, f"image at {stamp} ns: no depth within "
+                         f"{self.depth_tol_ns / 1e6:g} ms; used without depth")
         accel, samples = None, None
         if self.use_imu and self._accel_stamps:
             accel, samples = accel_window(np.fromiter(self._accel_stamps, np.int64, len(self._accel_stamps)),
                                           np.stack(self._accel_values), stamp, self.imu_half_window_ns)
         if self.use_imu and accel is None:
-            self._report("images_without_imu", f"image at {stamp} ns: no accelerometer sample within "
-                                               f"{self.imu_half_window_ns / 1e6:g} ms; used without gravity")
+            self._report(PairingCounter.IMAGES_WITHOUT_IMU, f"image at {stamp} ns: no accelerometer sample "
+                         f"within {self.imu_half_window_ns / 1e6:g} ms; used without gravity")
         # Depths older than this image minus the tolerance can no longer be claimed.
         while self._depths and self._depths[0].stamp_ns < stamp - self.depth_tol_ns:
             self._drop_depth()
@@ -148,13 +152,16 @@ class FramePairer:
     def _drop_depth(self) -> None:
         d = self._depths.popleft()
         if not d.claimed:
-            self._report("depth_unmatched", f"depth image at {d.stamp_ns} ns has no colour image within "
-                                            f"{self.depth_tol_ns / 1e6:g} ms: not used")
+            self._report(PairingCounter.DEPTH_UNMATCHED, f"depth image at {d.stamp_ns} ns has no colour "
+                         f"image within {self.depth_tol_ns / 1e6:g} ms: not used")
 
     def _prune(self) -> None:
         """Bound the histories while no image needs them (e.g. depth with no colour stream)."""
         if self._depths:
-            horizon = self._pending[0][0] - self.depth_tol_ns if self._pending else self._depths[-1].stamp_ns - _KEEP_NS
+            if self._pending:
+                horizon = self._pending[0][0] - self.depth_tol_ns
+            else:
+                horizon = self._depths[-1].stamp_ns - _KEEP_NS
             while self._depths and self._depths[0].stamp_ns < horizon:
                 self._drop_depth()
         if self._accel_stamps:

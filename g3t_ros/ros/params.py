@@ -1,211 +1,150 @@
-"""Parameters of both nodes: one declaration each (name, default, description, check).
+"""Parameters of both nodes, built from the declarations of the configs they run (``g3t_ros.settings``).
 
-``config/g3t.yaml`` lists exactly these defaults under ``ros__parameters`` (a test keeps the two
-in step).  Nodes call :func:`declare` at start-up; every invalid value is reported at once in a
-single ParameterError, and the node exits with that message instead of running half-configured.
+inference_node: ``BackendChoice``, ``PipelineConfig`` (with its ``LoopConfig`` as ``loop_*``) and
+``InferenceNodeOptions``; mapper_node: ``MapperConfig`` and ``MapperNodeOptions``.  The shipped
+``config/g3t.yaml`` is ``render_yaml()`` (``g3t params``; a test keeps it current), and
+``g3t map`` / ``g3t replay --params-file`` read such a file with ``read_params_file``.
+
+Nodes call :func:`declare` at start-up; every invalid value is reported at once in a single
+ParameterError, and the node exits with that message instead of running half-configured.
 """
 from __future__ import annotations
 
 import json
+import pathlib
+import textwrap
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
+
+import yaml
+
+from g3t_ros.backends.choice import BackendChoice
+from g3t_ros.inference.pipeline import PipelineConfig
+from g3t_ros.mapping.config import MapperConfig
+from g3t_ros.settings import (
+    Setting,
+    at_least,
+    from_flat,
+    non_empty,
+    non_negative,
+    one_of,
+    positive,
+    problems,
+    setting,
+    settings_of,
+    validate,
+)
+
+QOS_CHOICES = ("sensor_data", "reliable", "lossless")
+INFERENCE_NODE, MAPPER_NODE = "inference_node", "mapper_node"
+# Chunks arrive strided by the inference node's transport_stride (4): aligning on every received
+# pixel uses the pixels the offline mapper's align_stride 4 uses.
+MAPPER_NODE_OVERRIDES = {"align_stride": 1}
 
 
 class ParameterError(ValueError):
     """One or more parameters have invalid values."""
 
 
-@dataclass(frozen=True)
-class Param:
-    name: str
-    default: Any
-    description: str
-    check: Callable[[Any], str | None] | None = None  # returns a problem, or None when valid
-
-
-def _positive(v):
-    return None if v > 0 else "must be > 0"
-
-
-def _non_negative(v):
-    return None if v >= 0 else "must be >= 0"
-
-
-def _at_least(n):
-    return lambda v: None if v >= n else f"must be >= {n}"
-
-
-def _one_of(*choices):
-    return lambda v: None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
-
-
-def _json_object(v):
-    try:
-        return None if isinstance(json.loads(v), dict) else "must be a JSON object"
-    except json.JSONDecodeError as exc:
-        return f"is not valid JSON ({exc})"
-
-
-def _intrinsics(v):
-    v = list(v)
+def _intrinsics(v: list) -> str | None:
     if len(v) != 4:
         return "must hold 4 numbers [fx, fy, cx, cy]"
     if v == [0.0] * 4 or (v[0] > 0 and v[1] > 0):
         return None
-    return "needs fx, fy > 0 (or all zeros to use camera_info)"
+    return "needs fx, fy > 0 (or all zeros to use camera or camera_info)"
 
 
-def _camera(v):
-    from g3t_ros.io.cameras import resolve_camera
+@dataclass(frozen=True)
+class InferenceNodeOptions:
+    """The inference node's own options: inputs, pairing, queueing, outputs, resume."""
 
-    if not v:
-        return None
-    try:
-        resolve_camera(v)
-    except ValueError as exc:
-        return str(exc)
-    return None
+    image_transport: str = setting("raw", "raw: sensor_msgs/Image on `image`; compressed: "
+                                   "sensor_msgs/CompressedImage (JPEG/PNG) on `image`.", one_of("raw", "compressed"))
+    use_depth: bool = setting(True, "Subscribe to `depth` (sensor_msgs/Image 32FC1 metres or 16UC1 millimetres, "
+                              "registered to the colour image).")
+    use_imu: bool = setting(True, "Subscribe to `imu` (sensor_msgs/Imu); its accelerometer gives gravity.")
+    input_qos: str = setting("sensor_data", "QoS of the input subscriptions: sensor_data (best effort, keep last), "
+                             "reliable (keep last: the oldest unread sample is overwritten when the node falls "
+                             "behind) or lossless (reliable + keep all: a reliable publisher such as the bag player "
+                             "waits for the node).", one_of(*QOS_CHOICES))
+    input_qos_depth: int = setting(10, "History depth of the sensor_data / reliable input subscriptions (IMU: at "
+                                   "least 500, 1 s at 500 Hz).", at_least(1))
+    depth_tolerance_s: float = setting(0.02, "Largest |depth stamp - image stamp| for a depth image to pair with a "
+                                       "colour image.", non_negative)
+    imu_window_s: float = setting(0.05, "Accelerometer samples within +- this window of the image stamp are "
+                                  "averaged.", positive)
+    pairing_timeout_s: float = setting(0.5, "An image waits for its depth / IMU as long as those streams deliver "
+                                       "(their stamps decide); once a stream has been quiet for this many "
+                                       "wall-clock seconds, the image is used without it (counted).", positive)
+    flush_quiet_s: float = setting(0.3, "`~/flush` first waits until no input arrived for this many seconds (at "
+                                   "most pairing_timeout_s), so that messages still in flight complete the pending "
+                                   "images; 0 = flush at once (a caller that knows every message arrived, as "
+                                   "`g3t replay` does).", non_negative)
+    intrinsics: list = setting([0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels (pinhole); all "
+                               "zeros = from `camera` or `camera_info`.", _intrinsics)
+    require_intrinsics: bool = setting(True, "Skip (and count) images while no intrinsics are known.")
+    queue_size: int = setting(40, "Bounded keyframe queue between the callbacks and the worker thread; when full "
+                              "the oldest queued keyframe is dropped and counted.", at_least(1))
+    transport_stride: int = setting(4, "Publish every n-th pixel (rows and columns) of the chunk pointmaps.",
+                                    at_least(1))
+    gravity_frame_id: str = setting("g3t_gravity", "header.frame_id of /g3t/camera_to_gravity.", non_empty)
+    chunk_history: int = setting(20, "Chunks kept by the RELIABLE + TRANSIENT_LOCAL chunk publishers and sent "
+                                 "again to a subscriber that (re)joins, e.g. a restarted mapper (about 9.6 MB each "
+                                 "for 25 frames of 640x480 at transport_stride 4).", at_least(1))
+    state_dir: str = setting("", "Directory for the node's resume point (next chunk id and the overlap keyframes of "
+                             "the last chunk, written atomically after every chunk); a restarted node goes on from "
+                             "it. Empty: off.")
 
-
-def _non_empty(v):
-    return None if v.strip() else "must not be empty"
-
-
-QOS_CHOICES = ("sensor_data", "reliable", "lossless")
-
-INFERENCE_PARAMS: tuple[Param, ...] = (
-    Param("backend", "rgbd", "Chunk backend: rgbd (depth + accelerometer + visual odometry), g3t or vggt "
-          "(network, needs backend_params.checkpoint), or module:Class of a g3t_ros.backends.Backend subclass.",
-          _non_empty),
-    Param("backend_params", "{}", "JSON object of keyword arguments for the backend, e.g. "
-          '{"checkpoint": "/path/model.pt", "device": "cuda"}.', _json_object),
-    Param("chunk_size", 25, "Keyframes per sequential chunk.", _at_least(2)),
-    Param("overlap", 7, "Keyframes shared by consecutive chunks (used to align them).", _at_least(1)),
-    Param("keyframe_every", 0, "Use every k-th image as a keyframe (0: one whenever keyframe_interval_s of stamps "
-          "passed); the others are not decoded.", _non_negative),
-    Param("keyframe_interval_s", 0.15, "With keyframe_every 0: seconds of image stamps between keyframes (every 5th "
-          "image at 30 Hz, every 2nd at 10 Hz).", _non_negative),
-    Param("min_chunk_fraction", 0.3, "A sequential chunk with fewer than ceil(this x chunk_size) keyframes left "
-          "(keyframes without depth / intrinsics, or that the backend cannot track, are left out) is skipped and "
-          "counted.", lambda v: None if 0.0 <= v <= 1.0 else "must be in [0, 1]"),
-    Param("loops", True, "Detect loops and predict loop chunks."),
-    Param("loop_chunk_size", 3, "Keyframes taken around each end of a detected loop.", _at_least(1)),
-    Param("loop_min_gap_keyframes", 30, "Minimum keyframe distance between the two ends of a loop.", _at_least(1)),
-    Param("loop_similarity_threshold", 0.5, "Appearance cosine similarity that makes a loop candidate.", _positive),
-    Param("image_transport", "raw", "raw: sensor_msgs/Image on `image`; compressed: sensor_msgs/CompressedImage "
-          "(JPEG/PNG) on `image`.", _one_of("raw", "compressed")),
-    Param("use_depth", True, "Subscribe to `depth` (sensor_msgs/Image 32FC1 metres or 16UC1 millimetres, "
-          "registered to the colour image)."),
-    Param("use_imu", True, "Subscribe to `imu` (sensor_msgs/Imu); its accelerometer gives gravity."),
-    Param("input_qos", "sensor_data", "QoS of the input subscriptions: sensor_data (best effort, keep last), "
-          "reliable (keep last: the oldest unread sample is overwritten when the node falls behind) or lossless "
-          "(reliable + keep all: a reliable publisher such as the bag player waits for the node).",
-          _one_of(*QOS_CHOICES)),
-    Param("input_qos_depth", 10, "History depth of the sensor_data / reliable input subscriptions (IMU: at least 500, "
-          "1 s at 500 Hz).",
-          _at_least(1)),
-    Param("depth_tolerance_s", 0.02, "Largest |depth stamp - image stamp| for a depth image to pair with a colour image.",
-          _non_negative),
-    Param("imu_window_s", 0.05, "Accelerometer samples within +- this window of the image stamp are averaged.",
-          _positive),
-    Param("pairing_timeout_s", 0.5, "An image waits for its depth / IMU as long as those streams deliver (their "
-          "stamps decide); once a stream has been quiet for this many wall-clock seconds, the image is used without "
-          "it (counted).", _positive),
-    Param("flush_quiet_s", 0.3, "`~/flush` first waits until no input arrived for this many seconds (at most "
-          "pairing_timeout_s), so that messages still in flight complete the pending images; 0 = flush at once "
-          "(a caller that knows every message arrived, as `g3t replay` does).", _non_negative),
-    Param("camera", "", "Camera preset (freiburg1, freiburg2, freiburg3, g3t_synth) or the path of a camera.yaml: "
-          "its intrinsics (unless `intrinsics` is set), lens distortion, accelerometer mounting and rolling shutter "
-          "for the backend (unless backend_params sets them). Empty: K and distortion from `camera_info`.",
-          _camera),
-    Param("intrinsics", [0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels (pinhole); all zeros = "
-          "from `camera` or `camera_info`.", _intrinsics),
-    Param("require_intrinsics", True, "Skip (and count) images while no intrinsics are known.", None),
-    Param("queue_size", 40, "Bounded keyframe queue between the callbacks and the worker thread; when full the "
-          "oldest queued keyframe is dropped and counted.", _at_least(1)),
-    Param("archive_max_mb", 256.0, "Memory budget of the compressed keyframe archive loop chunks are built from; over it, "
-          "old keyframes are thinned evenly (every 2nd, 4th, ... kept); 0 = keep all.", _non_negative),
-    Param("transport_stride", 4, "Publish every n-th pixel (rows and columns) of the chunk pointmaps.", _at_least(1)),
-    Param("gravity_frame_id", "g3t_gravity", "header.frame_id of /g3t/camera_to_gravity.", _non_empty),
-    Param("chunk_history", 20, "Chunks kept by the RELIABLE + TRANSIENT_LOCAL chunk publishers and sent again to a "
-          "subscriber that (re)joins, e.g. a restarted mapper (about 9.6 MB each for 25 frames of 640x480 at "
-          "transport_stride 4).", _at_least(1)),
-    Param("state_dir", "", "Directory for the node's resume point (next chunk id and the overlap keyframes of the "
-          "last chunk, written atomically after every chunk); a restarted node goes on from it. Empty: off."),
-)
-
-MAPPER_PARAMS: tuple[Param, ...] = (
-    # -- g3t_ros.mapping.mapper.MapperConfig (same names and defaults, except align_stride)
-    Param("mode", "auto", "Pose graph: ga (Sim_y(3), 5 DoF, GA-Procrustes), sim3 (Sim(3), 7 DoF, Procrustes) or auto "
-          "(ga for gravity chunks, sim3 for camera chunks).", _one_of("ga", "sim3", "auto")),
-    Param("fix_scale", "auto", "Hold every chunk's scale at 1: true, false, or auto (for metric chunks).",
-          _one_of("auto", "true", "false")),
-    Param("voxel_size", 0.02, "Voxel edge of the fused map (map metres).", _positive),
-    Param("map_conf_rel", 0.5, "A pixel enters the map when conf > max(map_conf_min, map_conf_rel x median conf).",
-          _non_negative),
-    Param("map_conf_min", 0.0, "Absolute confidence floor for map pixels.", _non_negative),
-    Param("align_stride", 1, "Pixel-grid subsampling of the *received* pointmaps for alignment; 1 with the "
-          "inference node's transport_stride 4 aligns on the pixels the offline mapper (align_stride 4) uses.",
-          _at_least(1)),
-    Param("align_store_max_mb", 256.0, "Memory budget (MiB) of the stored alignment pointmaps; over it, old chunks "
-          "are thinned (duplicate frames, then pixels, then frames; counted); 0 = keep all.", _non_negative),
-    Param("align_conf_rel", 0.1, "Alignment keeps pixels with conf above this fraction of the median.", _non_negative),
-    Param("align_huber_delta", 0.1,
-          "Huber threshold of the IRLS alignment (metres; the chunk's own units for non-metric backends).",
-          _positive),
-    Param("align_min_points", 200, "Fewest valid shared points for an alignment to be accepted.", _at_least(3)),
-    Param("align_min_inlier_fraction", 0.3, "Smallest inlier fraction for an alignment to be accepted.",
-          _non_negative),
-    Param("align_max_residual_rel", 0.1, "Largest residual RMS / point spread for an alignment to be accepted.",
-          _positive),
-    Param("align_translation", "points", "Translation of a chunk alignment: points (the points' centroid, the "
-          "paper's Algorithm 1/2) or cameras (the centre of the shared cameras, so a gravity tilt between chunks "
-          "pivots about the cameras; for cameras that mostly rotate in place).", _one_of("points", "cameras")),
-    Param("sigma_floor", 1e-3, "Smallest edge noise sigma of the pose graph.", _positive),
-    Param("sigma_reference_points", 1000, "Point count at which an edge gets its diagnostic sigma.", _at_least(1)),
-    Param("loop_kernel", "cauchy", "Robust kernel of edges touching a loop chunk (a GTSAM M-estimator name).",
-          _non_empty),
-    Param("loop_kernel_param", 3.0, "Parameter of the loop kernel (whitened units).", _positive),
-    Param("batch_after_loop", True, "Full batch Levenberg-Marquardt after a chunk that adds a loop edge."),
-    Param("segment_anchor_sigma", 1.0, "Prior sigma anchoring a new, disconnected segment.", _positive),
-    Param("relinearize_threshold", 0.01, "iSAM2 relinearisation threshold.", _positive),
-    Param("batch_max_iterations", 30, "Levenberg-Marquardt iterations of a batch solve.", _at_least(1)),
-    # -- the node itself
-    Param("map_frame_id", "map", "frame_id of /g3t/map, /g3t/path and /g3t/pose (z-up).", _non_empty),
-    Param("save_dir", "g3t_map", "Directory that ~/save_map writes map.ply, trajectory.txt, chunks.json and the "
-          "mapper state (state/) to.", _non_empty),
-    Param("map_every", 1, "Publish /g3t/map after every n-th mapped chunk (and after every loop chunk).",
-          _at_least(1)),
-    Param("queue_size", 100, "Bounded queue of received chunks waiting for the mapper; when full the oldest is "
-          "dropped and counted.", _at_least(1)),
-    Param("pairing_timeout_s", 10.0, "Seconds a chunk's points / poses / info wait for the other parts before they "
-          "are discarded (counted).", _positive),
-    Param("state_dir", "", "Directory of the crash-safe state: every received chunk is journaled on arrival and the "
-          "mapper is snapshotted every snapshot_every chunks (atomic writes). Empty: off."),
-    Param("resume", True, "With state_dir: start from the state found there (false: clear it first)."),
-    Param("snapshot_every", 10, "With state_dir: write a mapper snapshot after every n-th chunk (a restart replays "
-          "at most about 2 n journaled chunks).", _at_least(1)),
-)
-MAPPER_NODE_ONLY = ("map_frame_id", "save_dir", "map_every", "queue_size", "pairing_timeout_s", "state_dir", "resume",
-                    "snapshot_every")
+    def __post_init__(self) -> None:
+        validate(self)
 
 
-def problems(specs: tuple[Param, ...], values: dict) -> list[str]:
-    """Every problem with ``values`` (one line each); empty when all are valid."""
-    out = []
-    for p in specs:
-        value = values[p.name]
-        if isinstance(p.default, bool) != isinstance(value, bool):
-            out.append(f"{p.name}={value!r} must be a boolean" if isinstance(p.default, bool)
-                       else f"{p.name}={value!r} must not be a boolean")
-            continue
-        problem = p.check(value) if p.check else None
-        if problem:
-            out.append(f"{p.name}={value!r} {problem}")
-    return out
+@dataclass(frozen=True)
+class MapperNodeOptions:
+    """The mapper node's own options: outputs, queueing, crash-safe state."""
+
+    map_frame_id: str = setting("map", "frame_id of /g3t/map, /g3t/path and /g3t/pose (z-up).", non_empty)
+    save_dir: str = setting("g3t_map", "Directory that ~/save_map writes map.ply, trajectory.txt, chunks.json and "
+                            "the mapper state (state/) to.", non_empty)
+    map_every: int = setting(1, "Publish /g3t/map after every n-th mapped chunk (and after every loop chunk).",
+                             at_least(1))
+    queue_size: int = setting(100, "Bounded queue of received chunks waiting for the mapper; when full the oldest "
+                              "is dropped and counted.", at_least(1))
+    pairing_timeout_s: float = setting(10.0, "Seconds a chunk's points / poses / info wait for the other parts "
+                                       "before they are discarded (counted).", positive)
+    state_dir: str = setting("", "Directory of the crash-safe state: every received chunk is journaled on arrival "
+                             "and the mapper is snapshotted every snapshot_every chunks (atomic writes). Empty: "
+                             "off.")
+    resume: bool = setting(True, "With state_dir: start from the state found there (false: clear it first).")
+    snapshot_every: int = setting(10, "With state_dir: write a mapper snapshot after every n-th chunk (a restart "
+                                  "replays at most about 2 n journaled chunks).", at_least(1))
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
-def declare(node, specs: tuple[Param, ...]) -> dict:
+INFERENCE_PARAMS: tuple[Setting, ...] = (settings_of(BackendChoice) + settings_of(PipelineConfig)
+                                         + settings_of(InferenceNodeOptions))
+MAPPER_PARAMS: tuple[Setting, ...] = (settings_of(MapperConfig, overrides=MAPPER_NODE_OVERRIDES)
+                                      + settings_of(MapperNodeOptions))
+NODE_PARAMS = {INFERENCE_NODE: INFERENCE_PARAMS, MAPPER_NODE: MAPPER_PARAMS}
+
+
+def config_of(cls: type, values: dict[str, Any]) -> Any:
+    """The ``cls`` config held by a node's parameter ``values`` (the other parameters ignored)."""
+    return from_flat(cls, _among(cls, values))
+
+
+def _among(cls: type, values: dict[str, Any]) -> dict[str, Any]:
+    names = {s.name for s in settings_of(cls)}
+    return {k: v for k, v in values.items() if k in names}
+
+
+def defaults(specs: tuple[Setting, ...]) -> dict[str, Any]:
+    return {s.name: s.default for s in specs}
+
+
+def declare(node, specs: tuple[Setting, ...]) -> dict[str, Any]:
     """Declare ``specs`` on ``node`` (with descriptions), read and validate them.
 
     Returns {name: value}; raises ParameterError listing every invalid value."""
@@ -213,27 +152,74 @@ def declare(node, specs: tuple[Param, ...]) -> dict:
     from rclpy.exceptions import ParameterException
 
     values, bad = {}, []
-    for p in specs:
+    for s in specs:
         try:
-            node.declare_parameter(p.name, p.default, ParameterDescriptor(description=p.description))
+            node.declare_parameter(s.name, s.default, ParameterDescriptor(description=s.doc))
         except ParameterException as exc:  # wrong type given on the command line or in YAML
-            bad.append(f"{p.name}: {exc}")
-            values[p.name] = p.default
+            bad.append(f"{s.name}: {exc}")
+            values[s.name] = s.default
             continue
-        value = node.get_parameter(p.name).value
-        values[p.name] = list(value) if isinstance(p.default, list) else value
+        value = node.get_parameter(s.name).value
+        values[s.name] = list(value) if isinstance(s.default, list) else value
     bad += problems(specs, values)
     if bad:
         raise ParameterError(f"invalid parameters of {node.get_name()}: " + "; ".join(bad))
     return values
 
 
-def defaults(specs: tuple[Param, ...]) -> dict:
-    return {p.name: p.default for p in specs}
+# -- parameter files ---------------------------------------------------------------------------
+YAML_HEADER = """\
+# Parameters of the g3t_ros nodes with their defaults (ros2 run ... --ros-args --params-file config/g3t.yaml;
+# also g3t map / g3t replay --params-file).  Generated by `g3t params` from the declarations in the code
+# (g3t_ros.settings); `ros2 param describe` shows the same descriptions.  The inputs of inference_node are
+# the relative topics image, depth, camera_info and imu (TUM names by default; remap with
+# -r image:=/my/camera/image_raw).
+"""
 
 
-def mapper_config_values(values: dict) -> dict:
-    """The MapperConfig keyword arguments among the mapper node's parameter values."""
-    out = {k: v for k, v in values.items() if k not in MAPPER_NODE_ONLY}
-    out["fix_scale"] = {"auto": None, "true": True, "false": False}[out["fix_scale"]]
+def render_yaml() -> str:
+    """Both nodes' parameters with their defaults and descriptions, as a ROS 2 parameter file."""
+    lines = [YAML_HEADER.rstrip("\n")]
+    for node, specs in NODE_PARAMS.items():
+        lines += [f"{node}:", "  ros__parameters:"]
+        for s in specs:
+            lines += textwrap.wrap(s.doc, 108, initial_indent="    # ", subsequent_indent="    # ")
+            lines.append(f"    {s.name}: {json.dumps(s.default)}")
+    return "\n".join(lines) + "\n"
+
+
+def read_params_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
+    """{node name: {parameter: value}} of a ROS 2 parameter file for the g3t_ros nodes (sections
+    ``inference_node`` / ``/inference_node``, ``mapper_node``, and ``/**`` for both); unknown
+    parameter names raise ParameterError naming them."""
+    try:
+        doc = yaml.safe_load(pathlib.Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise ParameterError(f"cannot read parameter file {path}: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ParameterError(f"{path}: not a ROS 2 parameter file (a mapping of node names)")
+    out: dict[str, dict[str, Any]] = {node: {} for node in NODE_PARAMS}
+    for key, section in doc.items():
+        name = str(key).lstrip("/")
+        targets = list(NODE_PARAMS) if name in ("**", "*") else [name] if name in NODE_PARAMS else []
+        values = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
+        if not isinstance(values, dict):
+            raise ParameterError(f"{path}: section {key!r} has no ros__parameters mapping")
+        for node in targets:
+            known = {s.name for s in NODE_PARAMS[node]}
+            unknown = sorted(set(values) - known) if name not in ("**", "*") else []
+            if unknown:
+                raise ParameterError(f"{path}: unknown {node} parameter(s): {', '.join(unknown)}")
+            out[node].update({k: v for k, v in values.items() if k in known})
     return out
+
+
+def offline_values(node_values: dict[str, dict[str, Any]]) -> tuple[dict, dict, dict]:
+    """The BackendChoice, PipelineConfig and MapperConfig values among the nodes' parameters (as
+    ``read_params_file`` returns them), for running both sides in one process (``g3t map``).  The
+    mapper node's align_stride counts transported pixels: offline it is align_stride x
+    transport_stride.  The nodes' own options do not apply offline and are left out."""
+    inference, mapper = node_values[INFERENCE_NODE], dict(node_values[MAPPER_NODE])
+    if "align_stride" in mapper:
+        mapper["align_stride"] *= inference.get("transport_stride", InferenceNodeOptions().transport_stride)
+    return _among(BackendChoice, inference), _among(PipelineConfig, inference), _among(MapperConfig, mapper)

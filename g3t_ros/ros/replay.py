@@ -1,6 +1,4 @@
-"""replay a bag through the inference and mapper nodes over DDS
-
-``g3t replay BAG --out DIR [--backend rgbd] [--mode ga|sim3|auto] [--rate R] [--no-loops]``
+"""Replay a bag through the inference and mapper nodes over DDS (``g3t replay``).
 
 Starts ``inference_node`` and ``mapper_node`` as separate processes (``use_sim_time``, TUM
 remappings), plays the bag into them with the player node (bag stamps, ``/clock``; ``--rate 0``,
@@ -14,7 +12,6 @@ Node logs: ``DIR/logs/``.  The replay's processes use g3t_ros's Fast DDS profile
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import pathlib
@@ -24,7 +21,6 @@ import sys
 import threading
 import time
 
-
 OUTPUTS = ("trajectory.txt", "map.ply", "chunks.json", "state", "recording", "metrics.json", "logs", "report.md")
 
 
@@ -32,49 +28,13 @@ class ReplayError(RuntimeError):
     """The replay could not run to the end (a node died, a service did not answer)."""
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=pathlib.Path, help="ROS 1 .bag or ROS 2 bag (folder / .mcap / .db3) in the TUM layout")
-    parser.add_argument("--out", type=pathlib.Path, required=True, help="output directory (created; must not hold an earlier run)")
-    parser.add_argument("--backend", default="rgbd", help="inference backend: rgbd (default), g3t, vggt")
-    parser.add_argument("--backend-params", default="{}", help='JSON keyword arguments of the backend, e.g. \'{"checkpoint": "m.pt"}\'')
-    parser.add_argument("--mode", choices=("ga", "sim3", "auto"), default="auto",
-                        help="pose graph: ga = Sim_y(3), sim3 = Sim(3), auto = by chunk frame (default)")
-    parser.add_argument("--rate", type=float, default=0.0,
-                        help="playback rate as a multiple of real time; 0 (default) = as fast as the pipeline keeps up")
-    parser.add_argument("--no-loops", action="store_true", help="disable loop detection")
-    parser.add_argument("--keyframe-every", type=int, default=0,
-                        help="keyframe every k-th image (default 0: by --keyframe-interval)")
-    parser.add_argument("--keyframe-interval", type=float, default=0.15,
-                        help="seconds of image stamps between keyframes (default 0.15: every 5th image at 30 Hz)")
-    parser.add_argument("--transport-stride", type=int, default=4, help="pixel stride of chunk messages (default 4)")
-    parser.add_argument("--camera", help="camera preset or camera.yaml (default: a camera.yaml beside the bag, or "
-                                         "the preset the bag's name names, e.g. freiburg1; else camera_info)")
-    parser.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"),
-                        help="override the camera intrinsics (pinhole)")
-    parser.add_argument("--groundtruth", type=pathlib.Path, help="TUM-format ground truth (default: the bag's /tf)")
-    parser.add_argument("--timeout", type=float, default=1800.0, help="give up after this many seconds (default 1800)")
-
-
-def run(args: argparse.Namespace) -> int:
-    from g3t_ros.io.errors import InputError
-
-    try:
-        result = replay(args.bag, args.out, backend=args.backend, backend_params=args.backend_params, mode=args.mode,
-                        rate=args.rate, loops=not args.no_loops, keyframe_every=args.keyframe_every,
-                        keyframe_interval_s=args.keyframe_interval,
-                        transport_stride=args.transport_stride, camera=args.camera, intrinsics=args.intrinsics,
-                        groundtruth=args.groundtruth, timeout_s=args.timeout)
-    except (InputError, ReplayError, ValueError, TimeoutError, OSError) as exc:
-        print(f"g3t replay: error: {exc}", file=sys.stderr)
-        return 2
-    print_summary(result)
-    return 0
-
-
 # ---------------------------------------------------------------------- node processes
 
-def node_command(node: str, params: dict) -> list[str]:
+def node_command(node: str, params: dict, params_file: str | pathlib.Path | None = None) -> list[str]:
+    """The command line of a node process: ``params_file`` first, then ``params`` (which win)."""
     cmd = [sys.executable, "-m", f"g3t_ros.ros.{node}", "--ros-args"]
+    if params_file:
+        cmd += ["--params-file", str(pathlib.Path(params_file).resolve())]
     for name, value in params.items():
         if isinstance(value, bool):
             text = "true" if value else "false"
@@ -89,12 +49,13 @@ def node_command(node: str, params: dict) -> list[str]:
 
 
 class NodeProcess:
-    def __init__(self, node: str, params: dict, log_dir: pathlib.Path):
+    def __init__(self, node: str, params: dict, log_dir: pathlib.Path, params_file: str | None = None):
         self.name = node
         self.log_path = log_dir / f"{node}.log"
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._log = open(self.log_path, "w")
-        self.proc = subprocess.Popen(node_command(node, params), env=env, stdout=self._log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen(node_command(node, params, params_file), env=env, stdout=self._log,
+                                     stderr=subprocess.STDOUT)
 
     def cpu_seconds(self) -> float | None:
         """User + system CPU seconds of the node process so far (Linux /proc); None elsewhere."""
@@ -206,19 +167,39 @@ def _call(node, service: str, procs, timeout_s: float, watch: _Watch) -> str:
     return result.message
 
 
-def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode: str = "auto", rate: float = 0.0,
-           loops: bool = True, keyframe_every: int = 0, keyframe_interval_s: float = 0.15, transport_stride: int = 4,
-           camera: str | None = None, intrinsics=None,
-           groundtruth=None, timeout_s: float = 1800.0, log=print, extra_inference_params: dict | None = None) -> dict:
+# What the replay sets on the nodes: bag time; the player delivers every stream, so the
+# inference node waits for it (lossless, long pairing timeout); flush is called once the node
+# has received every played message.
+REPLAY_INFERENCE_PARAMS = {"use_sim_time": True, "input_qos": "lossless", "pairing_timeout_s": 10.0,
+                           "flush_quiet_s": 0.0}
+
+
+def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dict | None = None,
+           params_file: str | pathlib.Path | None = None, rate: float = 0.0, groundtruth=None,
+           timeout_s: float = 1800.0, log=print) -> dict:
     """Run the whole replay (see the module docstring); returns the metrics dict also written to
-    ``out/metrics.json``.  Raises InputError for a bad bag, ReplayError when a node fails."""
+    ``out/metrics.json``.  ``inference_params`` / ``mapper_params``: node parameters by name
+    (g3t_ros.ros.params), over those of ``params_file`` and the defaults; without ``camera`` or
+    ``intrinsics`` the camera comes from the bag (a camera.yaml beside it, the preset its name
+    names, else its camera_info's K).  Raises InputError for a bad bag, ParameterError for bad
+    parameters, ReplayError when a node fails."""
     import rclpy
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
-    from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
     from g3t_ros.io.cameras import camera_spec_of_source
+    from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
     from g3t_ros.ros.dds_profile import use_default_profile
     from g3t_ros.ros.inference_node import TUM_REMAPS
+    from g3t_ros.ros.params import (
+        INFERENCE_NODE,
+        INFERENCE_PARAMS,
+        MAPPER_NODE,
+        MAPPER_PARAMS,
+        ParameterError,
+        defaults,
+        problems,
+        read_params_file,
+    )
     from g3t_ros.ros.player import BagPlayer
     from g3t_ros.ros.recorder import TopicRecorder
     from g3t_ros.ros.runtime import BackgroundSpinner
@@ -229,22 +210,23 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
         raise ValueError(f"{out} holds the output of an earlier run ({', '.join(clash)}); choose another --out")
     (out / "logs").mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    camera = camera or camera_spec_of_source(bag)
+    from_file = read_params_file(params_file) if params_file else {INFERENCE_NODE: {}, MAPPER_NODE: {}}
+    inference = {**defaults(INFERENCE_PARAMS), **from_file[INFERENCE_NODE], **(inference_params or {})}
+    mapper = {**defaults(MAPPER_PARAMS), **from_file[MAPPER_NODE], **(mapper_params or {})}
+    bad = problems(INFERENCE_PARAMS, inference) + problems(MAPPER_PARAMS, mapper)
+    if bad:
+        raise ParameterError("; ".join(bad))
+    camera = inference["camera"] or camera_spec_of_source(bag)
     K = bag_intrinsics(bag)  # also validates the bag before any process starts
-    if intrinsics is None and camera is None:
-        intrinsics = [0.0] * 4 if K is None else [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
-    inference_params = {"use_sim_time": True, "backend": backend, "backend_params": backend_params,
-                        "loops": loops, "keyframe_every": keyframe_every, "keyframe_interval_s": keyframe_interval_s,
-                        "transport_stride": transport_stride,
-                        "input_qos": "lossless", "camera": camera or "", "intrinsics": list(intrinsics or [0.0] * 4),
-                        # the player delivers every stream: wait for it; flush is called once
-                        # the node has received every played message
-                        "pairing_timeout_s": 10.0, "flush_quiet_s": 0.0}
-    inference_params.update(extra_inference_params or {})
-    mapper_params = {"use_sim_time": True, "mode": mode, "save_dir": str(out.resolve())}
+    intrinsics = inference["intrinsics"]
+    if not camera and not any(intrinsics) and K is not None:
+        intrinsics = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+    inference_args = {**(inference_params or {}), **REPLAY_INFERENCE_PARAMS, "camera": camera or "",
+                      "intrinsics": [float(v) for v in intrinsics]}
+    mapper_args = {**(mapper_params or {}), "use_sim_time": True, "save_dir": str(out.resolve())}
     use_default_profile()  # for this process and the node processes (before rclpy.init)
-    procs = [NodeProcess("mapper_node", mapper_params, out / "logs"),
-             NodeProcess("inference_node", inference_params, out / "logs")]
+    procs = [NodeProcess(MAPPER_NODE, mapper_args, out / "logs", params_file),
+             NodeProcess(INFERENCE_NODE, inference_args, out / "logs", params_file)]
     rclpy.init()
     node = rclpy.create_node("g3t_replay")
     spinner = BackgroundSpinner(node)
@@ -262,7 +244,7 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                     and all(node.count_publishers(t) > 0 for t in ("/g3t/chunk/info", "/g3t/chunk/poses", "/g3t/map")),
                     procs, 60, "the nodes to start")
         inputs = [t for name, t in TUM_REMAPS.items() if t in player.topics
-                  and not (name == "camera_info" and (camera or any(intrinsics or [])))]  # not subscribed then
+                  and not (name == "camera_info" and (camera or any(intrinsics)))]  # not subscribed then
         player.wait_for_subscribers(inputs)
         log(f"replaying {bag.name} ({player.duration_s:.1f} s, topics {', '.join(inputs)}) "
             f"{'as fast as the pipeline keeps up' if rate == 0 else f'at {rate:g}x'}")
@@ -334,7 +316,8 @@ def replay(bag, out, *, backend: str = "rgbd", backend_params: str = "{}", mode:
                           # CPU seconds each process used from the first played message to the saved map
                           "cpu_seconds": {k: round(cpu_at_end[k] - v, 2) for k, v in cpu_at_start.items()
                                           if v is not None and cpu_at_end[k] is not None},
-                          "images": play.images, "messages": play.messages, "backend": backend, "mode": mode,
+                          "images": play.images, "messages": play.messages, "backend": inference["backend"],
+                          "mode": mapper["mode"],
                           "rate": rate, "recorded": recorded},
                "inference": inference_status, "mapper": mapper_status}
     from g3t_ros.io.ply import read_ply
@@ -381,25 +364,3 @@ def _wait_until(predicate, procs, timeout_s: float, what: str, wake: threading.C
             if time.monotonic() > deadline:
                 raise ReplayError(f"timed out after {timeout_s:.0f} s waiting for {what}")
             wake.wait(timeout=0.05)
-
-
-def print_summary(metrics: dict, file=None) -> None:
-    r, inf, m = metrics["replay"], metrics["inference"], metrics["mapper"]
-    out = pathlib.Path(metrics["out"])
-    lines = [
-        f"replayed {r['images']} images ({r['bag_seconds']:.1f} s of bag) in {r['end_to_end_seconds']:.1f} s "
-        f"(first message to saved map): {r['realtime_factor']:.2f}x real time",
-        f"inference: {inf.get('frames_processed', 0)} keyframes, {inf.get('chunks_published', 0)} chunks, "
-        f"{inf.get('loop_chunks_published', 0)} loop chunks, {inf.get('frames_dropped', 0)} frames dropped",
-        f"mapper:    {m.get('chunks_mapped', 0)} chunks mapped ({m.get('mapper_loops_accepted', 0)} loop chunks "
-        f"accepted), {r['map_points']} map points",
-    ]
-    if "eval" in metrics:
-        e = metrics["eval"]
-        lines.append(f"accuracy vs ground truth ({e.get('align')} alignment, {e.get('pairs')} poses): "
-                     f"APE_t {e['APE_t']:.3f} m, APE_R {e['APE_R']:.2f} deg, delta_y {e['delta_y']:.3f} m")
-    else:
-        lines.append("no ground truth in the bag: accuracy not evaluated")
-    lines.append(f"outputs in {out}/: map.ply, trajectory.txt, recording/ (MCAP, open in Foxglove)"
-                 + (", report.md + figures" if (out / "report.md").exists() else "") + ", metrics.json, logs/")
-    print("\n".join(lines), file=file or sys.stdout)

@@ -4,8 +4,30 @@ from __future__ import annotations
 
 import sys
 import threading
-from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
+
+import rclpy
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_policy_name_from_kind,
+    qos_profile_sensor_data,
+)
+from rclpy.task import Future
+
+from g3t_ros.allocator import tune_process
+from g3t_ros.backends.base import BackendError
+from g3t_ros.ros.dds_profile import use_default_profile
+from g3t_ros.ros.params import ParameterError
 
 
 def with_default_remaps(argv: list[str] | None, remaps: dict[str, str]) -> list[str]:
@@ -23,15 +45,12 @@ def with_default_remaps(argv: list[str] | None, remaps: dict[str, str]) -> list[
 
 
 def sensor_qos(depth: int = 5):
-    from rclpy.qos import qos_profile_sensor_data, QoSProfile
-
-    return QoSProfile(reliability=qos_profile_sensor_data.reliability, durability=qos_profile_sensor_data.durability,
-                      history=qos_profile_sensor_data.history, depth=depth)
+    return QoSProfile(reliability=qos_profile_sensor_data.reliability,
+                      durability=qos_profile_sensor_data.durability, history=qos_profile_sensor_data.history,
+                      depth=depth)
 
 
 def reliable_qos(depth: int = 10, latched: bool = False):
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
     return QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=depth,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
@@ -40,8 +59,6 @@ def input_qos(kind: str, depth: int):
     """Input subscriptions: 'sensor_data' (best effort, keep last ``depth``), 'reliable' (keep last
     ``depth``: when the node falls behind, the oldest unread sample is overwritten) or 'lossless'
     (reliable + keep all: a reliable publisher waits for the node, as a bag replay wants)."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-
     if kind == "sensor_data":
         return sensor_qos(depth)
     if kind == "lossless":
@@ -58,8 +75,6 @@ def publisher_events():
     (``bench``-style loop of 2,000 messages).  A subscriber's own side reports an incompatible
     publisher, so the publishers go without; the input subscriptions keep one handler
     (``subscription_events``)."""
-    from rclpy.event_handler import PublisherEventCallbacks
-
     return PublisherEventCallbacks(use_default_callbacks=False)
 
 
@@ -67,9 +82,6 @@ def subscription_events(on_incompatible_qos: Callable[[str], None] | None = None
     """``event_callbacks`` for a subscription: only ``on_incompatible_qos(policy_name)``, called
     (on the executor thread) when a publisher on the topic offers QoS this subscription cannot
     match, so it will deliver nothing here; None: no handlers (see ``publisher_events``)."""
-    from rclpy.event_handler import SubscriptionEventCallbacks
-    from rclpy.qos import qos_policy_name_from_kind
-
     if on_incompatible_qos is None:
         return SubscriptionEventCallbacks(use_default_callbacks=False)
     return SubscriptionEventCallbacks(
@@ -82,24 +94,16 @@ def spin_node(make_node: Callable, argv: list[str] | None, remaps: dict[str, str
 
     The executor is single-threaded: rclpy's MultiThreadedExecutor (9.x) re-queues callbacks that
     have not started yet and then spins without waiting, which cost a node about one core at
-    300 messages/s and as much when idle.  Heavy work runs on the nodes' worker threads, blocking service work
-    through ``ServiceOffload``, so that the executor only takes messages.
+    300 messages/s and as much when idle.  Heavy work runs on the nodes' worker threads, blocking
+    service work through ``ServiceOffload``, so that the executor only takes messages.
 
     The process uses g3t_ros's Fast DDS profile unless the user has their own
     (``g3t_ros.ros.dds_profile``).
 
     ``make_node()`` may raise ``g3t_ros.ros.params.ParameterError``, ValueError or BackendError
-    (e.g. a bad checkpoint) for a bad configuration: it is printed as one line and the exit code is 2."""
-    import rclpy
-    from rclpy._rclpy_pybind11 import RCLError
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
-    from g3t_ros.allocator import keep_freed_memory
-    from g3t_ros.backends.base import BackendError
-    from g3t_ros.ros.dds_profile import use_default_profile
-    from g3t_ros.ros.params import ParameterError
-
-    keep_freed_memory()
+    (e.g. a bad checkpoint) for a bad configuration: it is printed as one line and the exit code
+    is 2."""
+    tune_process()
     use_default_profile()
     rclpy.init(args=with_default_remaps(argv, remaps or {}))
     node = None
@@ -135,8 +139,6 @@ class BackgroundSpinner:
     forever holding the GIL."""
 
     def __init__(self, node):
-        from rclpy.executors import SingleThreadedExecutor
-
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(node)
         self._stop = threading.Event()
@@ -144,8 +146,6 @@ class BackgroundSpinner:
         self._thread.start()
 
     def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
         try:
             while not self._stop.is_set():
                 self.executor.spin_once(timeout_sec=0.2)
@@ -171,17 +171,12 @@ class ServiceOffload:
     ``success=False``."""
 
     def __init__(self, node):
-        from concurrent.futures import ThreadPoolExecutor
-        from rclpy.callback_groups import ReentrantCallbackGroup
-
         self._node = node
         self._group = ReentrantCallbackGroup()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{node.get_name()}_services")
         self._wake = node.create_guard_condition(lambda: None, callback_group=self._group)
 
     def create_service(self, srv_type, name: str, fn: Callable):
-        from rclpy.task import Future
-
         async def serve(request, response):
             done = Future()
             self._pool.submit(self._run, fn, request, response, done)
@@ -190,8 +185,6 @@ class ServiceOffload:
         return self._node.create_service(srv_type, name, serve, callback_group=self._group)
 
     def _run(self, fn: Callable, request, response, done) -> None:
-        from rclpy.exceptions import InvalidHandle
-
         try:
             response = fn(request, response)
         except Exception as exc:  # noqa: BLE001 - answer the caller instead of killing the service
@@ -210,14 +203,4 @@ class ServiceOffload:
 def steady_clock():
     """A wall (steady) clock for the nodes' housekeeping timers, which must keep running when a
     replay with ``use_sim_time`` stops publishing /clock."""
-    from rclpy.clock import Clock, ClockType
-
     return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-def next_work_item(wakeup: threading.Condition, queue: deque, running: Callable[[], bool]):
-    """A node's worker-thread wait, called with ``wakeup``'s lock held: block until ``queue``
-    has an item or ``running()`` turns false; return the oldest item, or None when stopping."""
-    while running() and not queue:
-        wakeup.wait()
-    return queue.popleft() if running() else None

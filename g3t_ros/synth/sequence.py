@@ -105,7 +105,8 @@ def render_sequence(config: SynthConfig | None = None) -> SyntheticSequence:
 
     accel_stamps, gt_stamps = stream(config.accel_rate_hz), stream(config.gt_rate_hz)
     R_imu_cam = misalignment(config.rng(_MISALIGN), config.imu_misalignment_deg)
-    accel = accelerometer(path, _seconds(config, accel_stamps), R_imu_cam, config.gravity, np.asarray(config.accel_bias),
+    accel = accelerometer(path, _seconds(config, accel_stamps), R_imu_cam, config.gravity,
+                          np.asarray(config.accel_bias),
                           config.accel_noise, config.rng(_IMU))
     noise_bank = None
     if config.image_noise > 0:
@@ -114,7 +115,8 @@ def render_sequence(config: SynthConfig | None = None) -> SyntheticSequence:
                               ).astype(np.int16)
     return SyntheticSequence(
         config=config, scene=scene, path=path, renderer=Renderer(scene, K, config.width, config.height), K=K,
-        stamps_ns=stamps, T_world_cam=path.T_world_cam(_seconds(config, stamps)), accel_stamps_ns=accel_stamps, accel=accel,
+        stamps_ns=stamps, T_world_cam=path.T_world_cam(_seconds(config, stamps)), accel_stamps_ns=accel_stamps,
+                             accel=accel,
         gt_stamps_ns=gt_stamps, gt_T_world_cam=path.T_world_cam(_seconds(config, gt_stamps)), R_cam_imu=R_imu_cam.T,
         noise_bank=noise_bank)
 

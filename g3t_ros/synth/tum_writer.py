@@ -76,7 +76,8 @@ def write_tum_folder(seq, out_dir: str | pathlib.Path, source: str | None = None
         _write_list(folder / f"{kind}.txt", title, source, "timestamp filename",
                     [f"{name[:-4]} {kind}/{name}" for name in names])
     _write_list(folder / "accelerometer.txt", "accelerometer data", source, "timestamp ax ay az",
-                [f"{stamp_str(int(s))} {a[0]:.6f} {a[1]:.6f} {a[2]:.6f}" for s, a in zip(seq.accel_stamps_ns, seq.accel)])
+                [f"{stamp_str(int(s))} {a[0]:.6f} {a[1]:.6f} {a[2]:.6f}"
+                 for s, a in zip(seq.accel_stamps_ns, seq.accel)])
     write_tum_trajectory(folder / "groundtruth.txt", seq.gt_stamps_ns, seq.gt_T_world_cam,
                          header=f"ground truth trajectory, file: '{source}'")
     camera = dataclasses.replace(CAMERAS["g3t_synth"], K=seq.config.intrinsics,

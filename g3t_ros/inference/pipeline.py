@@ -1,9 +1,15 @@
 """The streaming inference pipeline, free of ROS: frames in, ChunkPredictions out.
 
 frames -> keyframe selection -> backend.prepare (per keyframe, as it arrives)
+       -> ORB features (once per keyframe) -> keyframe archive, loop detector
        -> chunker (size / overlap) -> backend.predict (sequential chunks)
                              -> loop detector -> backend.predict (loop chunks: frames around
                                                  both loop ends, which also lie in older chunks)
+
+With loops on, each keyframe's ORB features (``g3t_ros.features``) are extracted once: by the
+backend's ``prepare`` from the image it tracks (rgbd), else here from the image as delivered.  They
+stay on the keyframe's Frame and in the keyframe archive; the loop detector verifies with them and
+the backend tracks with them, in sequential and loop chunks alike.
 
 The inference node and the offline ``g3t map`` both drive this class; the mapper needs nothing
 beyond the predictions (a loop chunk is just a chunk sharing frames with two older chunks).
@@ -20,39 +26,42 @@ import numpy as np
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.chunk import ChunkKind, ChunkPrediction, ChunkValidationError
 from g3t_ros.counting import CountingWarner
+from g3t_ros.features import OrbExtractor
 from g3t_ros.frame import Frame
-from g3t_ros.mapping.chunker import Chunker
-from g3t_ros.mapping.keyframes import KEYFRAME_INTERVAL_S, KeyframeArchive, KeyframeSelector
-from g3t_ros.mapping.loops import LoopConfig, LoopDetector
+from g3t_ros.inference.chunker import Chunker
+from g3t_ros.inference.keyframes import KEYFRAME_INTERVAL_S, KeyframeArchive, KeyframeSelector
+from g3t_ros.inference.loops import LoopConfig, LoopDetector
+from g3t_ros.settings import at_least, in_range, non_negative, setting, validate
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
 class PipelineConfig:
-    """chunk_size / overlap in keyframes; a keyframe whenever ``keyframe_interval_s`` of stamps
-    passed (``keyframe_every`` 0) or every ``keyframe_every``-th frame;
-    ``min_chunk_fraction``: a sequential chunk of which fewer than ceil(fraction x chunk_size)
-    keyframes are left (after the backend left out those it cannot track) is skipped and counted;
-    ``loop_chunk_size`` keyframes around each loop end (the paper's 3); ``archive_max_mb``:
-    memory budget of the compressed keyframe archive loop chunks are built from (over it, old
-    keyframes are thinned evenly, see ``KeyframeArchive``; 0 = keep every keyframe)."""
+    """How frames become chunks (also the inference node's parameters; see ``g3t_ros.settings``)."""
 
-    chunk_size: int = 25
-    overlap: int = 7
-    keyframe_every: int = 0
-    keyframe_interval_s: float = KEYFRAME_INTERVAL_S
-    min_chunk_fraction: float = 0.3
-    loops: bool = True
-    loop_chunk_size: int = 3
-    archive_max_mb: float = 256.0
+    chunk_size: int = setting(25, "Keyframes per sequential chunk.", at_least(2))
+    overlap: int = setting(7, "Keyframes shared by consecutive chunks (used to align them).", at_least(1))
+    keyframe_every: int = setting(0, "Use every k-th frame as a keyframe (0: one whenever keyframe_interval_s of "
+                                  "stamps passed); the inference node does not decode the others.", non_negative)
+    keyframe_interval_s: float = setting(KEYFRAME_INTERVAL_S, "With keyframe_every 0: seconds of image stamps "
+                                         "between keyframes (every 5th image at 30 Hz, every 2nd at 10 Hz).",
+                                         non_negative)
+    min_chunk_fraction: float = setting(0.3, "A sequential chunk with fewer than ceil(this x chunk_size) keyframes "
+                                        "left (keyframes without depth / intrinsics, or that the backend cannot "
+                                        "track, are left out) is skipped and counted.", in_range(0.0, 1.0))
+    loops: bool = setting(True, "Detect loops and predict loop chunks.")
+    loop_chunk_size: int = setting(3, "Keyframes taken around each end of a detected loop (the paper's 3).",
+                                   at_least(1))
+    archive_max_mb: float = setting(256.0, "Memory budget of the compressed keyframe archive loop chunks are built "
+                                    "from; over it, old keyframes are thinned evenly (every 2nd, 4th, ... kept); "
+                                    "0 = keep all.", non_negative)
     loop: LoopConfig = field(default_factory=LoopConfig)
 
-    @classmethod
-    def from_dict(cls, values: dict) -> "PipelineConfig":
-        values = dict(values)
-        loop = LoopConfig(**values.pop("loop", {}))
-        return cls(loop=loop, **values)
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.overlap >= self.chunk_size:
+            raise ValueError(f"overlap ({self.overlap}) must be smaller than chunk_size ({self.chunk_size})")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -98,7 +107,8 @@ class InferencePipeline:
             raise ValueError(f"archive_max_mb must be >= 0, got {cfg.archive_max_mb}")
         # The newest keyframes (the chunk being filled, loop queries' neighbours) are never thinned.
         self._archive = KeyframeArchive(int(cfg.archive_max_mb * 2**20), keep_recent=2 * cfg.chunk_size)
-        self._loops = LoopDetector(self._archive.rgb, cfg.loop) if cfg.loops else None
+        self._loops = LoopDetector(cfg.loop) if cfg.loops else None
+        self._orb = OrbExtractor(cfg.loop.orb_features)
         self._next_chunk_id = 0
         self._num_keyframes = 0
         self._loop_checked = -1
@@ -144,21 +154,21 @@ class InferencePipeline:
             self._skip(f"keyframes_without_{missing}", f"keyframe {frame.stamp_ns} ns has no {missing}: left out "
                                                        f"of its chunk ({self.backend.name} backend needs it)")
             return []
-        keyframe = self._register(frame)
-        try:
-            self.backend.prepare(frame)  # per-frame work now, while the chunk is still filling
+        try:  # per-frame work now, while the chunk is still filling; it may extract the ORB features
+            self.backend.prepare(frame)
         except Exception as err:  # noqa: BLE001 - predict reports (or survives) the same frame
             log.warning("backend.prepare failed on frame %d ns: %s: %s", frame.stamp_ns, type(err).__name__, err)
-        chunk = self._chunker.push(keyframe)
+        chunk = self._chunker.push(self._register(frame))
         return self._run_sequential(chunk) if chunk else []
 
     def _register(self, frame: Frame) -> _Keyframe:
         keyframe = _Keyframe(self._num_keyframes, frame)
         self._num_keyframes += 1
         self.counters["keyframes"] += 1
-        thinned = self._archive.add(keyframe.index, frame)
+        features = frame.orb(self._orb) if self._loops is not None else None
+        thinned = self._archive.add(keyframe.index, frame, features)
         if self._loops is not None:
-            self._loops.add(frame.rgb)
+            self._loops.add(frame.rgb, features)
             for index in thinned:  # a loop match must be a frame a loop chunk can use
                 self._loops.forget(index)
         return keyframe

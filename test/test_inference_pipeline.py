@@ -7,11 +7,12 @@ import pytest
 
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.features import OrbExtractor
 from g3t_ros.frame import Frame
-from g3t_ros.mapping.chunker import Chunker
-from g3t_ros.mapping.keyframes import KeyframeArchive, KeyframeSelector
-from g3t_ros.mapping.loops import LoopConfig, LoopDetector, appearance_descriptor
-from g3t_ros.pipeline import InferencePipeline, PipelineConfig
+from g3t_ros.inference.chunker import Chunker
+from g3t_ros.inference.keyframes import KeyframeArchive, KeyframeSelector
+from g3t_ros.inference.loops import LoopConfig, LoopDetector, appearance_descriptor
+from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
 
 H, W = 48, 64
 
@@ -26,8 +27,14 @@ def textured(seed: int, h: int = 240, w: int = 320) -> np.ndarray:
         if rng.random() < 0.5:
             cv2.circle(img, centre, int(rng.integers(3, 15)), colour, -1)
         else:
-            cv2.rectangle(img, centre, (centre[0] + int(rng.integers(4, 25)), centre[1] + int(rng.integers(4, 25))), colour, -1)
+            cv2.rectangle(img, centre, (centre[0] + int(rng.integers(4, 25)), centre[1] + int(rng.integers(4, 25))),
+                          colour, -1)
     return img
+
+
+def orb_features(rgb: np.ndarray):
+    """The ORB features the pipeline extracts for a keyframe with this image (the defaults)."""
+    return Frame(0, rgb).orb(OrbExtractor())
 
 
 def frame(stamp_ns: int, rgb: np.ndarray | None = None) -> Frame:
@@ -186,7 +193,8 @@ def test_a_chunk_with_too_few_tracked_keyframes_is_skipped_and_counted():
 
 
 def test_pipeline_skips_invalid_frames_with_a_count():
-    pipeline = InferencePipeline(RecordingBackend(), PipelineConfig(chunk_size=3, overlap=1, keyframe_every=1, loops=False))
+    config = PipelineConfig(chunk_size=3, overlap=1, keyframe_every=1, loops=False)
+    pipeline = InferencePipeline(RecordingBackend(), config)
     bad = [Frame(1, np.zeros((H, W), np.uint8)), Frame(2, np.zeros((H, W, 3), np.float32)),
            Frame(3, np.zeros((4, 4, 3), np.uint8))]
     for f in bad:
@@ -207,19 +215,25 @@ def _shifted(img: np.ndarray, dx: int, dy: int) -> np.ndarray:
     return cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), borderMode=cv2.BORDER_REFLECT)
 
 
-def test_loop_detector_finds_the_revisit_and_respects_gap_and_nms():
-    images = [textured(100 + i) for i in range(30)]
-    detector = LoopDetector(images.__getitem__, LoopConfig(min_gap_keyframes=10, nms_keyframes=5))
-    images[25] = _shifted(images[3], 6, -4)  # revisit of keyframe 3
-    images[26] = _shifted(images[4], 5, 3)   # and of keyframe 4 (suppressed by NMS)
-    images[8] = _shifted(images[2], 3, 3)    # too recent to count as a loop
+def detected_loops(detector: LoopDetector, images: list, on_candidate=lambda candidate: None) -> list[tuple]:
+    """(query, match) of every loop ``detector`` reports while the images arrive as keyframes."""
     found = []
     for i, img in enumerate(images):
-        detector.add(img)
+        detector.add(img, orb_features(img))
         candidate = detector.detect(i)
         if candidate:
             found.append((candidate.query, candidate.match))
-    assert found == [(25, 3)]
+            on_candidate(candidate)
+    return found
+
+
+def test_loop_detector_finds_the_revisit_and_respects_gap_and_nms():
+    images = [textured(100 + i) for i in range(30)]
+    images[25] = _shifted(images[3], 6, -4)  # revisit of keyframe 3
+    images[26] = _shifted(images[4], 5, 3)   # and of keyframe 4 (suppressed by NMS)
+    images[8] = _shifted(images[2], 3, 3)    # too recent to count as a loop
+    detector = LoopDetector(LoopConfig(min_gap_keyframes=10, nms_keyframes=5))
+    assert detected_loops(detector, images) == [(25, 3)]
 
 
 def test_pipeline_emits_loop_chunk_with_frames_around_both_ends():
@@ -241,6 +255,39 @@ def test_pipeline_emits_loop_chunk_with_frames_around_both_ends():
     for stamp in loops[0].stamps:  # every loop-chunk frame also lies in a sequential chunk
         assert any(stamp in s for s in sequential)
     assert pipeline.stats["loop_chunks"] == 1
+
+
+def test_each_keyframe_is_extracted_once_and_its_chunks_get_the_same_features(monkeypatch):
+    """A backend whose ``prepare`` leaves no features: the pipeline extracts each keyframe's once,
+    from the image as delivered, and every chunk's frames carry those very objects, the loop chunk's
+    frames (back from the archive) included."""
+    seen = []  # (kind, stamps, features carried) of each predict call
+
+    class FeatureRecordingBackend(RecordingBackend):
+        def predict(self, frames, chunk_id, kind="sequential"):
+            seen.append((kind, [f.stamp_ns for f in frames], [f.orb_features for f in frames]))
+            return super().predict(frames, chunk_id, kind)
+
+    extracted = []
+    extract = OrbExtractor.__call__
+
+    def recording_extract(self, gray):
+        extracted.append(extract(self, gray))
+        return extracted[-1]
+
+    monkeypatch.setattr(OrbExtractor, "__call__", recording_extract)
+    images = [textured(200 + i, 120, 160) for i in range(40)]
+    images[34] = _shifted(images[5], 4, 2)
+    config = PipelineConfig(chunk_size=8, overlap=2, keyframe_every=1, loop=LoopConfig(min_gap_keyframes=12))
+    pipeline = InferencePipeline(FeatureRecordingBackend(), config)
+    for i, img in enumerate(images):
+        pipeline.push(Frame(1_000 + i, img, np.full(img.shape[:2], 2.0, np.float32), K=np.eye(3)))
+    pipeline.flush()
+    assert len(extracted) == 40
+    by_stamp = dict(zip(range(1_000, 1_040), map(id, extracted)))
+    assert [kind for kind, _, _ in seen].count("loop") == 1
+    for kind, stamps, features in seen:
+        assert [id(f) for f in features] == [by_stamp[s] for s in stamps], kind
 
 
 def test_a_loop_chunk_the_backend_cannot_build_frees_nearby_queries():

@@ -1,6 +1,4 @@
-"""evaluate an estimated trajectory (and map) against ground truth
-
-``g3t eval EST GT [--align sim3|se3|simy3|none] [--json] [--vertical-axis z] [--max-diff 0.02]
+"""``g3t eval EST GT [--align sim3|se3|simy3|none] [--json] [--vertical-axis z] [--max-diff 0.02]
 [--map MAP.ply (--gt-cloud GT.ply | --gt-source FOLDER_OR_BAG) [--voxel 0.02]]``
 
 EST and GT are TUM trajectories (``stamp tx ty tz qx qy qz qw``).  With ``--map`` the estimated

@@ -7,6 +7,7 @@ import logging
 
 import numpy as np
 
+from g3t_ros.features import OrbFeatures
 from g3t_ros.frame import Frame
 
 log = logging.getLogger(__name__)
@@ -58,8 +59,12 @@ class KeyframeArchive:
     """Compressed keyframes, so that loop chunks can be predicted from old frames without
     keeping raw images in memory.  Colour is JPEG at quality 95 without chroma subsampling (a
     loop chunk needs its features, not its exact pixels: about 3 ms and 120 KB a VGA frame,
-    mean error 1.4 grey levels, against 20-45 ms and 480 KB as PNG); depth is lossless: uint16 in TUM units (5000 per metre, 0 = no reading,
-    depths beyond 13.1 m become no reading), LZ4-compressed.
+    mean error 1.4 grey levels, against 20-45 ms and 480 KB as PNG); depth is lossless: uint16 in
+    TUM units (5000 per metre, 0 = no reading, depths beyond 13.1 m become no reading),
+    LZ4-compressed.  A keyframe's ORB features, when given,
+    are kept with it: its frame comes back carrying them, so that a loop chunk is tracked on the
+    features of the original image instead of extracting the JPEG's (they are the loop detector's,
+    about 32 KB a keyframe at 800 features, and not counted in the budget below).
 
     Memory budget: with ``max_bytes`` > 0, whenever the compressed images exceed it the
     archive's spacing doubles (1, 2, 4, ... keyframes) and every keyframe older than the newest
@@ -91,8 +96,9 @@ class KeyframeArchive:
         """Bytes of the compressed images held."""
         return self._nbytes
 
-    def add(self, index: int, frame: Frame) -> list[int]:
-        """Archive keyframe ``index``; returns the indices the budget thinned out (oldest first)."""
+    def add(self, index: int, frame: Frame, features: OrbFeatures | None = None) -> list[int]:
+        """Archive keyframe ``index`` (with its ORB ``features``, if given); returns the indices the
+        budget thinned out (oldest first)."""
         import cv2
         import lz4.frame
 
@@ -103,8 +109,9 @@ class KeyframeArchive:
             scaled = np.nan_to_num(frame.depth * self.DEPTH_SCALE, nan=0.0, posinf=0.0, neginf=0.0)
             scaled[(scaled < 0) | (scaled > 65535)] = 0
             depth_lz4 = (frame.depth.shape, lz4.frame.compress(np.round(scaled).astype(np.uint16).tobytes()))
-        others = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame) if f.name not in ("rgb", "depth")}
-        self._store[index] = (frame.stamp_ns, rgb_jpeg, depth_lz4, others)
+        others = {f.name: getattr(frame, f.name) for f in dataclasses.fields(frame)
+                  if f.init and f.name not in ("rgb", "depth")}
+        self._store[index] = (frame.stamp_ns, rgb_jpeg, depth_lz4, others, features)
         self._nbytes += _entry_bytes(self._store[index])
         thinned: list[int] = []
         while self.max_bytes and self._nbytes > self.max_bytes and self._thin(index, thinned):
@@ -145,15 +152,18 @@ class KeyframeArchive:
         return cv2.imdecode(self._store[index][1], cv2.IMREAD_UNCHANGED)
 
     def get(self, index: int) -> Frame:
+        """Keyframe ``index`` as archived, carrying its ORB features when they were kept."""
         import lz4.frame
 
-        _, _, depth_lz4, others = self._store[index]
+        _, _, depth_lz4, others, features = self._store[index]
         depth = None
         if depth_lz4 is not None:
             shape, data = depth_lz4
             depth = np.frombuffer(lz4.frame.decompress(data), np.uint16).reshape(shape) / np.float32(self.DEPTH_SCALE)
             depth[depth == 0] = np.nan
-        return Frame(rgb=self.rgb(index), depth=depth, **others)
+        frame = Frame(rgb=self.rgb(index), depth=depth, **others)
+        frame.orb_features = features
+        return frame
 
     def clear(self) -> None:
         self._store.clear()

@@ -1,4 +1,4 @@
-"""``g3t bench NAME [--json]``: dispatch to ``g3t_ros.bench.<name>``."""
+"""``g3t bench NAME [--json]``: run the benchmark ``g3t_ros.bench.<name>`` and print its figures."""
 from __future__ import annotations
 
 import argparse
@@ -28,11 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         module.add_arguments(p)
-        p.set_defaults(_measure=module.measure)
+        p.set_defaults(measure_benchmark=module.measure)
 
 
 def run(args: argparse.Namespace) -> int:
-    figures = args._measure(args)
+    figures = args.measure_benchmark(args)
     if args.json:
         print(json.dumps(figures, indent=2, sort_keys=True))
     else:

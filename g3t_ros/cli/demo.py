@@ -1,6 +1,4 @@
-"""synthesise the built-in sequence, replay it through both nodes, print metrics
-
-``g3t demo [--out demo_out] [--frames N]``: renders the built-in synthetic room (``g3t synth``:
+"""``g3t demo [--out demo_out] [--frames N]``: renders the built-in synthetic room (``g3t synth``:
 a TUM folder plus a TUM-layout ROS 1 bag with exact ground truth, one loop of the camera path),
 replays the bag through inference_node and mapper_node over DDS with the rgbd backend
 (``g3t replay``), and prints the accuracy.  Outputs in OUT: map.ply, trajectory.txt,
@@ -14,6 +12,12 @@ import pathlib
 import shutil
 import sys
 import time
+
+from g3t_ros.cli.replay import print_summary
+from g3t_ros.io.errors import InputError
+from g3t_ros.ros.replay import ReplayError, replay
+from g3t_ros.synth.config import SynthConfig
+from g3t_ros.synth.dataset import write_dataset
 
 MARKER = ".g3t_demo"
 DEFAULT_FRAMES = 330  # 11 s at 30 Hz: one full loop of the path (10 s) and the revisit
@@ -29,10 +33,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from g3t_ros.cli import main as g3t
-    from g3t_ros.io.errors import InputError
-    from g3t_ros.ros.replay import ReplayError, print_summary, replay
-
     out: pathlib.Path = args.out
     if out.exists() and any(out.iterdir()):
         if not (out / MARKER).exists():
@@ -43,11 +43,11 @@ def run(args: argparse.Namespace) -> int:
     (out / MARKER).write_text("written by g3t demo; replaced by the next run\n")
     started = time.monotonic()
     print(f"[1/2] rendering the synthetic sequence ({args.frames} frames, 640x480, 30 Hz) into {out / 'sequence'}")
-    if g3t(["synth", str(out / "sequence"), "--frames", str(args.frames)]) != 0:
-        return 2
-    print("[2/2] replaying it through inference_node and mapper_node (rgbd backend, DDS on this machine)")
     try:
-        metrics = replay(out / "sequence" / "g3t_synth_fr1.bag", out, rate=args.rate)
+        dataset = write_dataset(out / "sequence", SynthConfig(frames=args.frames))
+        print(f"wrote {dataset.frames} frames and {dataset.bag}")
+        print("[2/2] replaying it through inference_node and mapper_node (rgbd backend, DDS on this machine)")
+        metrics = replay(dataset.bag, out, rate=args.rate)
     except (InputError, ReplayError, ValueError, TimeoutError, OSError) as exc:
         print(f"g3t demo: error: {exc}", file=sys.stderr)
         return 2

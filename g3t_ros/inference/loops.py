@@ -1,7 +1,8 @@
 """Loop detection over keyframes: appearance and spatial candidates, verified geometrically.
 
 Per keyframe we keep a global appearance descriptor (a small grey thumbnail, band-passed
-and L2 normalised; cosine similarity) and ORB features for verification.  A candidate pair (query i,
+and L2 normalised; cosine similarity) and its ORB features for verification (the keyframe's one
+extraction, ``g3t_ros.features``, which the backend's tracking shares).  A candidate pair (query i,
 earlier j) needs a minimum temporal gap, either appearance similarity above a threshold or (for
 metric odometry) camera centres closer than a radius with similar viewing directions, and then a
 fundamental-matrix RANSAC with enough inliers.  Accepted loops suppress further loops whose query
@@ -11,30 +12,42 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable
 
 import cv2
 import numpy as np
+
+from g3t_ros.features import ORB_FEATURES, OrbFeatures, mutual_nearest
+from g3t_ros.settings import at_least, in_range, non_negative, positive, setting, validate
 
 log = logging.getLogger(__name__)
 
 _THUMB_WH = (40, 30)
 _ZERO_DESCRIPTOR = np.zeros(_THUMB_WH[0] * _THUMB_WH[1], np.float32)
-_NO_FEATURES = (np.zeros((0, 2), np.float32), None)
+_NO_FEATURES = OrbFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8), 0)
 
 
 @dataclass
 class LoopConfig:
     """Parameters of loop detection (keyframe indices count keyframes, not raw frames)."""
 
-    min_gap_keyframes: int = 30
-    similarity_threshold: float = 0.5
-    max_distance_m: float = 0.6
-    max_view_angle_deg: float = 35.0
-    top_k: int = 5
-    nms_keyframes: int = 25
-    min_inliers: int = 40
-    orb_features: int = 800
+    min_gap_keyframes: int = setting(30, "Minimum keyframe distance between the two ends of a loop.", at_least(1))
+    similarity_threshold: float = setting(0.5, "Appearance cosine similarity that makes a loop candidate.",
+                                          positive)
+    max_distance_m: float = setting(0.6, "Spatial loop candidates (metric backends): camera centres at most this "
+                                    "far apart (metres) ...", non_negative)
+    max_view_angle_deg: float = setting(35.0, "... and viewing directions at most this many degrees apart.",
+                                        in_range(0.0, 180.0))
+    top_k: int = setting(5, "Candidates per keyframe verified geometrically (the most similar / nearest).",
+                         at_least(1))
+    nms_keyframes: int = setting(25, "A loop suppresses further loops whose query keyframe lies within this many "
+                                 "keyframes of its own.", non_negative)
+    min_inliers: int = setting(40, "Fundamental-matrix RANSAC inliers (of mutual-nearest ORB matches) that verify "
+                               "a candidate.", at_least(8))
+    orb_features: int = setting(ORB_FEATURES, "ORB budget of the keyframe features the pipeline extracts itself "
+                                "(for keyframes that the backend's preparation left without).", at_least(8))
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclass
@@ -60,15 +73,10 @@ def appearance_descriptor(rgb: np.ndarray) -> np.ndarray:
 class LoopDetector:
     """Streaming loop detector; ``add`` each keyframe in order, then ``detect`` for queries."""
 
-    def __init__(self, image_of: Callable[[int], np.ndarray], config: LoopConfig | None = None):
-        """``image_of(index)`` returns keyframe ``index``'s RGB image: ORB features for the
-        geometric verification are computed only for keyframes that become candidates."""
+    def __init__(self, config: LoopConfig | None = None):
         self.config = config or LoopConfig()
-        self._image_of = image_of
-        self._orb = cv2.ORB_create(nfeatures=self.config.orb_features)
-        self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
         self._descriptors: list[np.ndarray] = []
-        self._features: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self._features: list[OrbFeatures] = []
         self._centres: dict[int, np.ndarray] = {}
         self._view_dirs: dict[int, np.ndarray] = {}
         self._accepted_queries: list[int] = []
@@ -77,19 +85,11 @@ class LoopDetector:
     def __len__(self) -> int:
         return len(self._descriptors)
 
-    def add(self, rgb: np.ndarray) -> int:
-        """Register the next keyframe's image; returns its keyframe index."""
+    def add(self, rgb: np.ndarray, features: OrbFeatures) -> int:
+        """Register the next keyframe: its RGB image and ORB features; returns its keyframe index."""
         self._descriptors.append(appearance_descriptor(rgb))
+        self._features.append(features)
         return len(self._descriptors) - 1
-
-    def _features_of(self, index: int) -> tuple[np.ndarray, np.ndarray | None]:
-        """ORB keypoints (M, 2) and descriptors of keyframe ``index``, computed once."""
-        if index not in self._features:
-            grey = cv2.cvtColor(self._image_of(index), cv2.COLOR_RGB2GRAY)
-            keypoints, descriptors = self._orb.detectAndCompute(grey, None)
-            points = np.array([kp.pt for kp in keypoints], dtype=np.float32).reshape(-1, 2)
-            self._features[index] = (points, descriptors)
-        return self._features[index]
 
     def set_pose(self, index: int, T_odom_cam: np.ndarray) -> None:
         """Odometry pose of keyframe ``index`` (metric, one segment) for spatial candidates."""
@@ -162,17 +162,15 @@ class LoopDetector:
         return found[: cfg.top_k]
 
     def _verify(self, i: int, j: int) -> int:
-        """Fundamental-matrix RANSAC inliers between ORB matches of keyframes i and j."""
-        (pts_i, des_i), (pts_j, des_j) = self._features_of(i), self._features_of(j)
-        if des_i is None or des_j is None or len(pts_i) < 8 or len(pts_j) < 8:
+        """Fundamental-matrix RANSAC inliers between ORB matches (mutual nearest) of keyframes i, j."""
+        features_i, features_j = self._features[i], self._features[j]
+        if features_i.count < 8 or features_j.count < 8:
             return 0
-        matches = self._matcher.match(des_i, des_j)
-        if len(matches) < 8:
+        qi, ti = mutual_nearest(features_i.desc, features_j.desc)
+        if qi.size < 8:
             return 0
-        src = pts_i[[m.queryIdx for m in matches]]
-        dst = pts_j[[m.trainIdx for m in matches]]
-        _, mask = cv2.findFundamentalMat(src, dst, cv2.FM_RANSAC, 1.5, 0.999)
+        _, mask = cv2.findFundamentalMat(features_i.uv[qi], features_j.uv[ti], cv2.FM_RANSAC, 1.5, 0.999)
         return 0 if mask is None else int(mask.sum())
 
     def reset(self) -> None:
-        self.__init__(self._image_of, self.config)
+        self.__init__(self.config)

@@ -1,0 +1,129 @@
+"""``g3t map SEQUENCE --out DIR``: backend + mapper over a TUM folder, a bag, an image folder or
+a video, without ROS.  Image folders and videos (colour only) run as the published G3T-Long:
+the g3t backend on every frame read (a video's every 5th by default), chunks of 25 with 7
+shared, loop chunks of 3, gravity-aligned (Sim_y(3)) mapping.
+
+Writes into DIR: ``trajectory.txt`` (TUM, every keyframe's T_map_cam with its source stamp),
+``map.ply`` (binary xyz + rgb, z-up map frame), ``chunks.json`` (per-chunk poses, edges, stats
+of mapper and pipeline), ``state/`` (the mapper state, loadable with ``Mapper.load``) and, when
+the source has ground truth, ``groundtruth.txt`` and ``metrics.json`` (``g3t eval``'s metrics,
+Sim(3) alignment by default): over every keyframe's camera pose, and under ``chunk_poses`` the
+paper's protocol, every sequential chunk's optimised pose in its ambient frame (see
+``g3t_ros.eval.metrics``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import pathlib
+import sys
+
+from g3t_ros.backends.choice import BackendChoice
+from g3t_ros.cli.options import add_params_file, add_setting_flags, given
+from g3t_ros.inference.pipeline import PipelineConfig
+from g3t_ros.mapping.config import MapperConfig
+from g3t_ros.settings import from_flat, settings_of
+
+log = logging.getLogger(__name__)
+BACKEND, PIPELINE, MAPPER = settings_of(BackendChoice), settings_of(PipelineConfig), settings_of(MapperConfig)
+
+
+MEDIA_DEFAULTS = {"backend": "g3t", "keyframe_every": 1}  # G3T-Long on image folders and videos
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("sequence",
+                        help="TUM RGB-D folder, bag (ROS 1 .bag / ROS 2 folder or .mcap), image folder or video")
+    parser.add_argument("--out", required=True, help="output directory")
+    add_params_file(parser)
+    parser.add_argument("--every", type=int, default=None, metavar="N",
+                        help="image folders and videos: read every N-th frame (default: 1 for folders, "
+                             "5 for videos, G3T-Long's --nth_frame)")
+    parser.add_argument("--max-frames", type=int, default=None, help="stop after this many frames")
+    parser.add_argument("--align", default="sim3",
+                        help="trajectory alignment for metrics.json (sim3, se3, simy3, none)")
+    add_setting_flags(parser, BACKEND, "backend (image folders and videos: g3t, every frame read a keyframe)")
+    add_setting_flags(parser, PIPELINE, "keyframes, chunks and loops (the inference node's parameters)")
+    add_setting_flags(parser, MAPPER, "mapper (the mapper node's parameters)")
+
+
+def configs(args: argparse.Namespace, media: bool) -> tuple[BackendChoice, PipelineConfig, MapperConfig]:
+    """The declared defaults, then the media defaults, then ``--params-file``, then the flags.
+    Raises ValueError (ParameterError) naming every bad value."""
+    from g3t_ros.ros.params import offline_values, read_params_file
+
+    values = [{}, {}, {}]
+    if media:
+        values[0]["backend"], values[1]["keyframe_every"] = MEDIA_DEFAULTS["backend"], MEDIA_DEFAULTS["keyframe_every"]
+    if args.params_file:
+        for layer, read in zip(values, offline_values(read_params_file(args.params_file)), strict=True):
+            layer.update(read)
+    for layer, specs in zip(values, (BACKEND, PIPELINE, MAPPER), strict=True):
+        layer.update(given(args, specs))
+    return (from_flat(BackendChoice, values[0]), from_flat(PipelineConfig, values[1]),
+            from_flat(MapperConfig, values[2]))
+
+
+def run(args: argparse.Namespace) -> int:
+    from g3t_ros.allocator import release_free_heap
+    from g3t_ros.backends import BackendError
+    from g3t_ros.eval.budget import chunk_pose_metrics
+    from g3t_ros.inference.pipeline import InferencePipeline
+    from g3t_ros.io.cameras import camera_of_source
+    from g3t_ros.io.sources import open_sequence, source_kind
+    from g3t_ros.io.trajectory import write_tum_trajectory
+    from g3t_ros.mapping.mapper import Mapper
+    from g3t_ros.offline import map_sequence
+
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    out = pathlib.Path(args.out)
+    try:
+        media = source_kind(args.sequence) in ("images", "video")
+        if args.every is not None and not media:
+            raise ValueError("--every applies to image folders and videos (use --keyframe-every)")
+        choice, pipeline_config, mapper_config = configs(args, media)
+        frames = open_sequence(args.sequence, **({"every": args.every} if args.every is not None else {}))
+        camera = choice.camera_preset() or (None if media else camera_of_source(args.sequence))
+        backend = choice.make(camera)
+        pipeline = InferencePipeline(backend, pipeline_config)
+        mapper = Mapper(mapper_config)
+    except (ValueError, TypeError, OSError, BackendError) as err:  # TypeError: a keyword the backend does not take
+        print(f"g3t map: {err}", file=sys.stderr)
+        return 2
+    if camera is not None:
+        log.info("camera %s: %s", camera.name, camera.backend_params())
+    mapped = map_sequence(frames, pipeline, mapper, args.max_frames, after_each_chunk=release_free_heap)
+    if not len(mapper.store):
+        print("g3t map: no chunk was mapped (too few frames?)", file=sys.stderr)
+        return 1
+    paths = mapper.export(out)
+    mapper.save(out / "state")
+    summary = json.loads(paths["chunks"].read_text())
+    summary.update(pipeline=pipeline.stats, seconds=mapped.seconds, camera=None if camera is None else camera.to_dict(),
+                   reports=[{"chunk_id": r.chunk_id, "accepted": r.accepted, "edges": r.edges,
+                             "rejected": r.rejected, "new_segment": r.new_segment, "optimized": r.optimized}
+                            for r in mapped.reports])
+    paths["chunks"].write_text(json.dumps(summary, indent=1, default=str))
+    gt_traj = mapped.ground_truth
+    if gt_traj is not None:
+        from g3t_ros.eval.metrics import EvalError, evaluate_trajectories
+
+        write_tum_trajectory(out / "groundtruth.txt", gt_traj.stamps_ns, gt_traj.T_world_cam, header="ground truth")
+        metrics = evaluate_trajectories(mapper.trajectory(), gt_traj, align=args.align)
+        metrics = {k: v for k, v in metrics.items() if k not in ("est_poses", "gt_poses")}
+        try:
+            metrics["chunk_poses"] = chunk_pose_metrics(mapped.chunks, mapper.chunk_poses(), gt_traj, args.align)
+        except EvalError as err:  # e.g. fewer than two chunks with ground truth
+            metrics["chunk_poses"] = {"error": str(err)}
+        (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=str))
+        print(f"APE_t {metrics['APE_t']:.4f} m  APE_R {metrics['APE_R']:.3f} deg  delta_y {metrics['delta_y']:.4f} m "
+              f"({metrics['pairs']} poses, {args.align} alignment)")
+        if "APE_t" in metrics["chunk_poses"]:
+            c = metrics["chunk_poses"]
+            print(f"chunk poses (ambient frame): APE_t {c['APE_t']:.4f} m  APE_R {c['APE_R']:.3f} deg  "
+                  f"delta_y {c['delta_y']:.4f} m ({c['pairs']} chunks)")
+    stats = mapper.stats
+    print(f"mapped {stats['chunks']} chunks ({stats['loop_edges']} loop edges, {stats['segments']} segment(s)) "
+          f"in {mapped.seconds:.1f} s -> {out}")
+    return 0

@@ -1,0 +1,73 @@
+"""The nodes' data topics (messages built by g3t_ros.ros.convert; stamps are int nanoseconds).
+
+Inference node (``ChunkOutput``): ``/g3t/chunk/info``, ``/g3t/chunk/poses``, ``/g3t/chunk/points``,
+RELIABLE + TRANSIENT_LOCAL with the newest ``history`` chunks kept for subscribers that join late
+(a mapper or recorder started later, or restarted); ``/g3t/camera_to_gravity``, one PoseStamped
+per sequential keyframe (orientation = R_grav_cam, stamp = source image stamp, each stamp once
+and increasing).
+
+Mapper node (``MapOutput``): ``/g3t/map`` (PointCloud2 x, y, z, rgb) and ``/g3t/path`` (every
+keyframe's camera pose), both latched, and ``/g3t/pose`` (the newest keyframe's), in
+``frame_id`` (z-up).
+"""
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
+
+from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.io.trajectory import Trajectory
+from g3t_ros.ros import convert
+from g3t_ros.ros.runtime import publisher_events, reliable_qos
+
+CHUNK_TOPICS = {"points": "/g3t/chunk/points", "poses": "/g3t/chunk/poses", "info": "/g3t/chunk/info"}
+GRAVITY_TOPIC = "/g3t/camera_to_gravity"
+
+
+class ChunkOutput:
+    def __init__(self, node: Node, history: int, stride: int, gravity_frame_id: str):
+        self._stride, self._gravity_frame_id = stride, gravity_frame_id
+        chunk_qos, events = reliable_qos(history, latched=True), publisher_events()
+        self._points = node.create_publisher(PointCloud2, CHUNK_TOPICS["points"], chunk_qos,
+                                             event_callbacks=events)
+        self._poses = node.create_publisher(Path, CHUNK_TOPICS["poses"], chunk_qos, event_callbacks=events)
+        self._info = node.create_publisher(String, CHUNK_TOPICS["info"], chunk_qos, event_callbacks=events)
+        self._gravity = node.create_publisher(PoseStamped, GRAVITY_TOPIC, reliable_qos(100),
+                                              event_callbacks=events)
+        self._newest_gravity_stamp = -1
+
+    def publish(self, pred: ChunkPrediction) -> None:
+        """The chunk's three messages (info first), then its keyframes' gravity if sequential."""
+        self._info.publish(convert.chunk_info_msg(pred, self._stride))
+        self._poses.publish(convert.chunk_poses_msg(pred))
+        self._points.publish(convert.chunk_cloud_msg(pred, self._stride))
+        if pred.kind != "sequential":
+            return
+        for stamp, R in zip(pred.stamps, pred.R_grav_cam):
+            if stamp > self._newest_gravity_stamp:
+                self._gravity.publish(convert.rotation_stamped(R, int(stamp), self._gravity_frame_id))
+                self._newest_gravity_stamp = int(stamp)
+
+
+class MapOutput:
+    def __init__(self, node: Node, frame_id: str):
+        self._frame_id, events = frame_id, publisher_events()
+        latched = reliable_qos(1, latched=True)
+        self._map = node.create_publisher(PointCloud2, "/g3t/map", latched, event_callbacks=events)
+        self._path = node.create_publisher(Path, "/g3t/path", latched, event_callbacks=events)
+        self._pose = node.create_publisher(PoseStamped, "/g3t/pose", reliable_qos(10), event_callbacks=events)
+
+    def publish_map(self, xyz: np.ndarray, rgb: np.ndarray, stamp_ns: int) -> None:
+        """(M, 3) float32 map points, (M, 3) uint8 colours; header stamp ``stamp_ns``."""
+        self._map.publish(convert.map_cloud_msg(xyz, rgb, stamp_ns, self._frame_id))
+
+    def publish_path(self, trajectory: Trajectory, stamp_ns: int) -> None:
+        """The trajectory (T_map_cam per keyframe) as the path, its last pose as the pose."""
+        stamps, poses = trajectory.stamps_ns, trajectory.T_world_cam
+        self._path.publish(convert.path_msg(stamps, poses, self._frame_id, stamp_ns))
+        if len(stamps):
+            self._pose.publish(convert.pose_stamped(poses[-1], int(stamps[-1]), self._frame_id))
