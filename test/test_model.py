@@ -247,15 +247,18 @@ def test_gravity_procrustes_cli(tmp_path, capsys):
     rng = np.random.default_rng(5)
     R = Rotation.from_euler("xz", [-6, 11], degrees=True).as_matrix()
     Q, cq, P, cp = _corrupted_pointmaps(rng, R, n=2)
-    np.savez(tmp_path / "g3t.npz", points=Q, conf=cq)
+    np.savez(tmp_path / "g3t.npz", world_points=Q, world_points_conf=cq)  # as `g3t infer` names them
     np.savez(tmp_path / "vggt.npz", points=P, conf=cp)
     assert g3t_command(["gravity-procrustes", str(tmp_path / "g3t.npz"), str(tmp_path / "vggt.npz"), "--iterations",
-                        "500",
-                "--json"]) == 0
+                        "500", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert rotation_error_deg(np.array(out["R_grav_cam"]), R) < 0.5
     (tmp_path / "bad.npz").write_bytes(b"nope")
-    assert g3t_command(["gravity-procrustes", str(tmp_path / "bad.npz"), str(tmp_path / "vggt.npz")]) == 2
+    np.savez(tmp_path / "other.npz", depth=cq)
+    for bad in ("bad.npz", "other.npz"):
+        capsys.readouterr()
+        assert g3t_command(["gravity-procrustes", str(tmp_path / bad), str(tmp_path / "vggt.npz")]) == 2
+        assert f"cannot read {tmp_path / bad}" in capsys.readouterr().err
 
 
 # -- preprocessing ----------------------------------------------------------------------------

@@ -123,3 +123,31 @@ def test_infer_bad_checkpoint(images_dir, checkpoints, tmp_path, capsys):
     assert run_infer(checkpoints["vggt"], images_dir, "--out", tmp_path / "o.npz", "--size", "tiny",
                      "--device", "cpu") == 2
     assert "looks like a VGGT checkpoint" in capsys.readouterr().err
+
+
+def test_out_of_memory_on_the_cpu_is_one_line(checkpoints, tmp_path, capsys, monkeypatch):
+    """The CPU allocator's failure is a RuntimeError, not torch.OutOfMemoryError: run_network
+    turns both into NetworkOutOfMemory, which `g3t infer` reports in one line, writing nothing."""
+    from g3t_ros.model.vggt import GeometryNetwork
+
+    def exhausted(self, *args, **kwargs):
+        raise RuntimeError("[enforce fail at alloc_cpu.cpp:117] DefaultCPUAllocator: can't allocate memory")
+
+    monkeypatch.setattr(GeometryNetwork, "forward", exhausted)
+    np.save(tmp_path / "x.npy", np.full((2, 3, 28, 42), 0.5, dtype=np.float32))
+    assert run_infer(checkpoints["g3t"], tmp_path / "x.npy", "--out", tmp_path / "o.npz", "--size", "tiny",
+                     "--device", "cpu") == 1
+    err = capsys.readouterr().err
+    assert "out of memory on cpu for 2 images" in err and err.count("\n") == 1 and not (tmp_path / "o.npz").exists()
+
+
+def test_run_network_clamps_overflowing_confidence():
+    from g3t_ros.model.inference import run_network
+
+    def network(images, frames_per_slice=None):
+        conf = torch.tensor([[[1.0, float("inf")]]])
+        return {"depth_conf": conf, "depth": torch.ones(1, 1, 2)}
+
+    out = run_network(network, np.zeros((1, 3, 14, 14), dtype=np.float32), torch.device("cpu"))
+    assert out["depth_conf"].tolist() == [[1.0, np.finfo(np.float32).max]]
+    assert out["depth"].tolist() == [[1.0, 1.0]]

@@ -253,9 +253,9 @@ INFERENCE_CASES = [
     ("image-step-too-small", "image", lambda n, k: raw_image(k, step=W * 3 - 1), "images_undecodable", "step"),
     ("image-step-too-large", "image", lambda n, k: raw_image(k, step=W * 3 * 2), "images_undecodable", "step"),
     ("image-huge-dims", "image", lambda n, k: raw_image(k, height=100_000, width=100_000, step=300_000), "size_changes", "100000x100000"),
-    ("image-stamp-duplicate", "image", lambda n, k: with_stamp(good_image(k), stamp_of(k - 1)), "stamps_not_increasing", None),
-    ("image-stamp-backwards", "image", lambda n, k: with_stamp(good_image(k), stamp_of(0) - DT), "stamps_not_increasing", None),
-    ("image-stamp-zero", "image", lambda n, k: with_stamp(good_image(k), 0), "stamps_not_increasing", None),
+    ("image-stamp-duplicate", "image", lambda n, k: with_stamp(good_image(k), stamp_of(k - 1)), "stamps_not_increasing", "does not increase"),
+    ("image-stamp-backwards", "image", lambda n, k: with_stamp(good_image(k), stamp_of(0) - DT), "stamps_not_increasing", "does not increase"),
+    ("image-stamp-zero", "image", lambda n, k: with_stamp(good_image(k), 0), "stamps_not_increasing", "does not increase"),
     ("image-stamp-far-future", "image", lambda n, k: with_stamp(good_image(k), FAR_FUTURE), "stamps_in_future", "in the future"),
     # CompressedImage (image_transport compressed)
     ("compressed-random-bytes", "compressed", lambda n, k: compressed(k, np.random.default_rng(0).bytes(500)), "images_undecodable", "cannot decode"),
@@ -264,7 +264,7 @@ INFERENCE_CASES = [
     ("compressed-truncated-jpeg", "compressed", lambda n, k: compressed(k, jpeg_bytes(rh.test_rgb(k))[:-2], "jpeg"), "images_undecodable", "cannot decode"),
     ("compressed-header-only", "compressed", lambda n, k: compressed(k, png_bytes(rh.test_rgb(k))[:33]), "images_undecodable", "cannot decode"),
     ("compressed-smaller", "compressed", lambda n, k: compressed(k, png_bytes(rh.test_rgb(k, 12, 16))), "size_changes", "16x12"),
-    ("compressed-stamp-backwards", "compressed", lambda n, k: with_stamp(good_image(k, "compressed"), stamp_of(0)), "stamps_not_increasing", None),
+    ("compressed-stamp-backwards", "compressed", lambda n, k: with_stamp(good_image(k, "compressed"), stamp_of(0)), "stamps_not_increasing", "does not increase"),
     ("compressed-stamp-far-future", "compressed", lambda n, k: with_stamp(good_image(k, "compressed"), FAR_FUTURE), "stamps_in_future", "in the future"),
     # depth Image
     ("depth-colour-encoding", "depth", lambda n, k: depth_msg(k, rh.test_rgb(k), "rgb8"), "depth_undecodable", "non-depth encoding"),
@@ -329,7 +329,7 @@ def feed_frame_with_bad_input(node, topic, bad):
 
 @pytest.mark.ros
 @pytest.mark.parametrize("case, topic, make, counter, text", INFERENCE_CASES, ids=[c[0] for c in INFERENCE_CASES])
-def test_inference_node_counts_bad_input_and_keeps_processing(ros_context, caplog, case, topic, make, counter, text):
+def test_inference_node_counts_bad_input_and_keeps_processing(ros_context, case, topic, make, counter, text):
     node, log = inference_node(ros_context, image_transport="compressed" if topic == "compressed" else "raw")
     try:
         feed_good(node, range(BAD))
@@ -339,10 +339,7 @@ def test_inference_node_counts_bad_input_and_keeps_processing(ros_context, caplo
     finally:
         close_node(node)
     assert status[counter] >= 1, status
-    if text is not None:
-        assert any(counter in line and text in line for line in log.lines), log.lines
-    else:  # non-increasing colour stamps are logged by the keyframe selector
-        assert any("does not increase" in r.getMessage() for r in caplog.records)
+    assert any(counter in line and text in line for line in log.lines), log.lines
     assert status["worker_errors"] == 0 and status["backend_failures"] == 0, status
     good = [k for k in range(BAD + 1 + GOOD_AFTER) if not (topic in ("image", "compressed") and k == BAD)]
     assert status["frames_processed"] == len(good), status

@@ -96,6 +96,27 @@ def test_camera_info_is_used_only_for_images_of_its_size(counted):
     assert changed(counts) == {"camera_info_invalid": 3}
 
 
+def test_camera_info_distortion_as_camera_yaml_takes_it(counted):
+    """4 plumb-bob coefficients (k1, k2, p1, p2, as a camera.yaml may hold and the bag writer
+    writes) get k3 = 0; 5 and 8 are taken as they are; zeros are none; another model is refused
+    with its camera_info, counted."""
+    counts, report, _ = counted
+    size = ImageSize(report)
+    intrinsics = Intrinsics(report, size, None, None)
+    cases = {(0.1, -0.2, 0.01, 0.02): [0.1, -0.2, 0.01, 0.02, 0.0], (0.1, -0.2, 0.01, 0.02, 0.3):
+             [0.1, -0.2, 0.01, 0.02, 0.3], tuple(range(1, 9)): list(range(1, 9)), (0.0,) * 5: None}
+    for d, expected in cases.items():
+        msg = camera_info(24, 32)
+        msg.d, msg.distortion_model = list(map(float, d)), "plumb_bob" if len(d) < 8 else "rational_polynomial"
+        intrinsics.camera_info(msg)
+        got = intrinsics.for_size((24, 32))[1]
+        assert (got is None) if expected is None else got.tolist() == expected
+    msg = camera_info(24, 32)
+    msg.d, msg.distortion_model = [0.1, 0.2, 0.0, 0.0, 0.0], "equidistant"
+    intrinsics.camera_info(msg)
+    assert changed(counts) == {"camera_info_invalid": 1}
+
+
 def test_parameter_intrinsics_win_over_camera_info(counted):
     _, report, _ = counted
     K_param, distortion = parameter_intrinsics(None, [30.0, 31.0, 8.0, 6.0])

@@ -101,7 +101,7 @@ def test_drain_times_out_while_busy_and_clear_forgets_the_waiting_items(blocked)
     worker.put(1)
     worker.put(2)
     assert not worker.drain(0.05)
-    worker.clear()
+    assert worker.clear() == 2  # what it forgot, for the caller to count
     assert worker.stats()["queue_length"] == 0
     rec.release.set()
     assert worker.drain(WAIT_S)

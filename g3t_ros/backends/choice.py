@@ -70,8 +70,7 @@ class BackendChoice:
         return resolve_camera(self.camera) if self.camera else None
 
     def make(self, camera: CameraPreset | None = None) -> Backend:
-        """The backend, with ``camera`` (or this choice's own camera) supplying the keyword
-        arguments ``backend_params`` leaves unset.  Raises ValueError, TypeError (a keyword the
-        backend does not take) or BackendError."""
-        return make_backend(self.backend, camera=self.camera_preset() or camera,
-                            **parse_backend_params(self.backend_params))
+        """The backend, with ``camera`` (the caller's: this choice's ``camera_preset()``, else the
+        source's) supplying the keyword arguments ``backend_params`` leaves unset.  Raises
+        ValueError, TypeError (a keyword the backend does not take) or BackendError."""
+        return make_backend(self.backend, camera=camera, **parse_backend_params(self.backend_params))

@@ -32,6 +32,8 @@ from g3t_ros.backends.unproject import kinect_sigma
 
 HUBER_K = 1.345  # Huber threshold in normalised residual units (95 % efficiency for Gaussian noise)
 EDGE_SLOPE = 0.02  # a depth that changes by more than this fraction per pixel is an edge: not sampled
+OCCLUSION_SIGMAS = 8.0  # a depth residual beyond this many noise sigmas is an occlusion: not used
+STEP_TOLERANCE = 1e-5  # a level stops when no step component exceeds this (m, rad)
 
 
 @dataclass(frozen=True)
@@ -55,11 +57,8 @@ class DenseFrame:
 @dataclass(frozen=True)
 class DenseResult:
     T_dst_src: np.ndarray     # (4, 4) float64
-    H: np.ndarray             # (6, 6) information of xi = (v, w) at the finest level (normalised units)
     inliers: int              # pixels used at the finest level's last iteration
     points: int               # pixels selected at the finest level
-    rms: float                # RMS of the normalised, weighted residuals at the end
-    iterations: int
 
 
 def _downsample(image: np.ndarray) -> np.ndarray:
@@ -133,9 +132,14 @@ def _sample(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-def _huber(r: np.ndarray) -> np.ndarray:
+def _huber(r: np.ndarray) -> tuple[np.ndarray, float]:
+    """IRLS weights min(1, k / |r|) of normalised residuals and the Huber cost they minimise,
+    sum of r^2 (|r| <= k) and 2 k |r| - k^2 (|r| > k)."""
     a = np.abs(r)
-    return np.where(a <= HUBER_K, 1.0, HUBER_K / np.maximum(a, 1e-12)).astype(np.float32)
+    inlier = a <= HUBER_K
+    weights = np.where(inlier, 1.0, HUBER_K / np.maximum(a, 1e-12)).astype(np.float32)
+    cost = np.where(inlier, a * a, 2.0 * HUBER_K * a - HUBER_K ** 2)
+    return weights, float(cost.sum())
 
 
 def _exp_se3(xi: np.ndarray) -> np.ndarray:
@@ -147,10 +151,9 @@ def _exp_se3(xi: np.ndarray) -> np.ndarray:
     return T
 
 
-def _normal_equations(src: DenseLevel, dst: DenseLevel, T: np.ndarray, sigma_intensity: float,
-                      occlusion_sigmas: float, use_intensity: bool):
-    """(H (6, 6), g (6,), inliers, weighted squared residual sum) at one level for pose T, or None
-    when fewer than 12 pixels overlap."""
+def _normal_equations(src: DenseLevel, dst: DenseLevel, T: np.ndarray, sigma_intensity: float):
+    """(H (6, 6), g (6,), inliers, Huber cost) at one level for pose T, over each overlapping
+    pixel's depth and intensity residuals, or None when fewer than 12 pixels overlap."""
     R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
     Y = src.points @ R.T + t
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -160,11 +163,9 @@ def _normal_equations(src: DenseLevel, dst: DenseLevel, T: np.ndarray, sigma_int
         v = fy * Y[:, 1] * inv_z + np.float32(dst.K[1, 2])
         S = _sample(dst.image, u, v)  # Z, dZ/du, dZ/dv, I, dI/du, dI/dv at the projections
         r_z = S[:, 0] - Y[:, 2]
-        sigma_z = np.sqrt(kinect_sigma(S[:, 0].copy()) ** 2 + kinect_sigma(Y[:, 2].copy()) ** 2)
-        ok = ((Y[:, 2] > 1e-3) & (np.abs(r_z) < occlusion_sigmas * sigma_z)
-              & (np.abs(S[:, 1]) + np.abs(S[:, 2]) <= EDGE_SLOPE * S[:, 0]))
-    if use_intensity:
-        ok &= np.isfinite(S[:, 3:]).all(axis=1)
+        sigma_z = np.sqrt(kinect_sigma(S[:, 0]) ** 2 + kinect_sigma(Y[:, 2]) ** 2)
+        ok = ((Y[:, 2] > 1e-3) & (np.abs(r_z) < OCCLUSION_SIGMAS * sigma_z)
+              & (np.abs(S[:, 1]) + np.abs(S[:, 2]) <= EDGE_SLOPE * S[:, 0]) & np.isfinite(S[:, 3:]).all(axis=1))
     idx = np.flatnonzero(ok)
     if idx.size < 12:
         return None
@@ -176,22 +177,17 @@ def _normal_equations(src: DenseLevel, dst: DenseLevel, T: np.ndarray, sigma_int
     J_u = np.stack([fx * iz, zero, -fx * xz * iz, -fx * xz * yz, fx * (1 + xz * xz), -fx * yz], axis=1)
     J_v = np.stack([zero, fy * iz, -fy * yz * iz, -fy * (1 + yz * yz), fy * xz * yz, fy * xz], axis=1)
     J_zdepth = np.stack([zero, zero, zero + 1, Y_, -X_, zero], axis=1)  # d Y_z / d xi
-    s_z = sigma_z[idx]
-    residuals = [r_z[idx] / s_z]
-    jacobians = [(S[:, 1:2] * J_u + S[:, 2:3] * J_v - J_zdepth) / s_z[:, None]]
-    if use_intensity:
-        si = np.float32(sigma_intensity)
-        residuals.append((S[:, 3] - src.point_intensity[idx]) / si)
-        jacobians.append((S[:, 4:5] * J_u + S[:, 5:6] * J_v) / si)
-    r = np.concatenate(residuals)
-    J = np.concatenate(jacobians)
-    w = _huber(r)
+    s_z, s_i = sigma_z[idx], np.float32(sigma_intensity)
+    r = np.concatenate([r_z[idx] / s_z, (S[:, 3] - src.point_intensity[idx]) / s_i])
+    J = np.concatenate([(S[:, 1:2] * J_u + S[:, 2:3] * J_v - J_zdepth) / s_z[:, None],
+                        (S[:, 4:5] * J_u + S[:, 5:6] * J_v) / s_i])
+    w, cost = _huber(r)
     Jw = J * w[:, None]
-    return (Jw.T @ J).astype(np.float64), (Jw.T @ r).astype(np.float64), int(idx.size), float(np.dot(w * r, r))
+    return (Jw.T @ J).astype(np.float64), (Jw.T @ r).astype(np.float64), int(idx.size), cost
 
 
-def align(src: DenseFrame, dst: DenseFrame, T_init: np.ndarray, iterations=(6, 4), sigma_intensity: float = 0.2,
-          occlusion_sigmas: float = 8.0, use_intensity: bool = True, tolerance: float = 1e-5) -> DenseResult | None:
+def align(src: DenseFrame, dst: DenseFrame, T_init: np.ndarray, iterations=(6, 4),
+          sigma_intensity: float = 0.2) -> DenseResult | None:
     """Refine ``T_init`` (T_dst_src) coarse to fine with Levenberg-Marquardt: ``iterations[k]``
     systems at the k-th used level (coarsest first); a step that raises the robust cost (a pixel
     that leaves the overlap counts as a residual at the Huber threshold) is taken back and the
@@ -199,16 +195,17 @@ def align(src: DenseFrame, dst: DenseFrame, T_init: np.ndarray, iterations=(6, 4
     T = np.asarray(T_init, dtype=np.float64).copy()
     used = [k for k in range(len(src.levels) - 1, -1, -1) if src.levels[k] is not None and dst.levels[k] is not None]
     used = used[:len(iterations)]
-    steps, system = 0, None
+    if not used:
+        return None
     for level, n_iter in zip(used, iterations):
         s, d = src.levels[level], dst.levels[level]
         n_points = s.points.shape[0]
 
         def evaluate(pose, s=s, d=d, n_points=n_points):  # this level's
-            out = _normal_equations(s, d, pose, sigma_intensity, occlusion_sigmas, use_intensity)
+            out = _normal_equations(s, d, pose, sigma_intensity)
             if out is None:
                 return None, np.inf
-            return out, out[3] + HUBER_K ** 2 * (n_points - out[2]) * (2 if use_intensity else 1)
+            return out, out[3] + 2 * HUBER_K ** 2 * (n_points - out[2])  # depth + intensity at the threshold
 
         system, cost = evaluate(T)
         if system is None:
@@ -219,14 +216,11 @@ def align(src: DenseFrame, dst: DenseFrame, T_init: np.ndarray, iterations=(6, 4
             xi = -np.linalg.solve(H + damping * np.diag(np.diag(H)) + 1e-9 * np.eye(6), g)
             T_new = _exp_se3(xi) @ T
             new_system, new_cost = evaluate(T_new)
-            steps += 1
             if new_system is not None and new_cost <= cost:
                 T, system, cost = T_new, new_system, new_cost
                 damping = max(damping / 3.0, 1e-7)
-                if np.abs(xi).max() < tolerance:
+                if np.abs(xi).max() < STEP_TOLERANCE:
                     break
             else:
                 damping *= 8.0
-    H, _, inliers, chi2 = system
-    return DenseResult(T, H, inliers, int(src.levels[used[-1]].points.shape[0]),
-                       float(np.sqrt(chi2 / max(inliers, 1))), steps)
+    return DenseResult(T, system[2], int(src.levels[used[-1]].points.shape[0]))

@@ -44,9 +44,7 @@ class _NetworkBackend(Backend):
     def __init__(self, checkpoint: str | None = None, size: str = "1b", device: str = "auto",
                  points_from: str = "point_head", max_frames_in_memory: int | None = None,
                  frames_per_slice: int | None = None):
-        import torch  # heavy: only when a network backend is built
-
-        from g3t_ros.model.checkpoint import CheckpointError
+        from g3t_ros.model.checkpoint import CheckpointError  # torch (heavy) only when a network backend is built
         from g3t_ros.model.config import get_config
         from g3t_ros.model.factory import resolve_device
         from g3t_ros.model.inference import load_for_inference
@@ -73,7 +71,6 @@ class _NetworkBackend(Backend):
             raise BackendError(str(exc)) from exc
         report = log.warning if self.load_report.converted else log.info
         report("%s backend: %s", self.name, self.load_report.summary())
-        self._torch = torch
 
     # -- memory -------------------------------------------------------------------------------
     def _check_fits(self, n: int, hw: tuple[int, int]) -> None:
@@ -105,10 +102,9 @@ class _NetworkBackend(Backend):
     # -- inference ----------------------------------------------------------------------------
     def _run(self, frames: Sequence[Frame]):
         """Preprocess and run the network: (outputs as numpy (S, ...) arrays, Preprocessed, info)."""
-        from g3t_ros.model.inference import run_network
+        from g3t_ros.model.inference import NetworkOutOfMemory, run_network
         from g3t_ros.model.preprocess import PreprocessError, crop_resize_for, preprocess_images
 
-        torch = self._torch
         if len(frames) == 0:
             raise BackendError("empty chunk")
         try:
@@ -123,19 +119,13 @@ class _NetworkBackend(Backend):
         start = time.perf_counter()
         try:
             arrays = run_network(self.model, pre.images, self.device, self.frames_per_slice)
-        except torch.OutOfMemoryError as exc:
+        except NetworkOutOfMemory as exc:
             raise self._oom_error(len(frames), net_hw, exc) from exc
-        except RuntimeError as exc:
-            if "can't allocate memory" in str(exc) or "out of memory" in str(exc):
-                raise self._oom_error(len(frames), net_hw, exc) from exc
-            raise
         info = {"backend": self.name, "device": str(self.device), "network_s": time.perf_counter() - start,
                 "points_from": self.points_from, "checkpoint": self.checkpoint,
                 "ignored_tensors": len(self.load_report.ignored)}
         arrays["depth"] = arrays["depth"][..., 0]
         for k, v in arrays.items():
-            if k.endswith("_conf"):  # 1 + exp(c) may overflow for very confident pixels
-                np.nan_to_num(v, copy=False, posinf=np.finfo(np.float32).max)
             if not np.all(np.isfinite(v)):
                 raise BackendError(f"network output {k} holds NaN or inf (bad weights or input?)")
         return arrays, pre, info
@@ -224,8 +214,7 @@ class VGGTBackend(_NetworkBackend):
             raise BackendError(f"cannot estimate gravity from frame {frame.stamp_ns}: {exc}") from exc
 
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
-        from g3t_ros.geometry import R_grav_cam_from_up
-        from g3t_ros.model.poses import UP_GRAV, clamp_fov, intrinsics_from_fov, invert_rigid, vggt_T_cam_world
+        from g3t_ros.model.poses import clamp_fov, intrinsics_from_fov, invert_rigid, roll_pitch_only, vggt_T_cam_world
 
         R_g1_c1 = self._R_grav_cam1(frames[0]) if self.gravity == "imu" and len(frames) else None
         out, pre, info = self._run(frames)
@@ -242,6 +231,5 @@ class VGGTBackend(_NetworkBackend):
         T_g1_c1[:3, :3] = R_g1_c1
         T_chunk_cam = T_g1_c1 @ T_chunk_cam
         out["world_points"] = out["world_points"] @ R_g1_c1.T.astype(np.float32)
-        up_cam = np.einsum("nji,j->ni", T_chunk_cam[:, :3, :3], UP_GRAV)  # R_cam_g1 @ up
-        R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up_cam])
+        R_grav_cam = roll_pitch_only(np.swapaxes(T_chunk_cam[:, :3, :3], 1, 2))[0]  # of R_cam_g1
         return self._chunk(frames, chunk_id, kind, "gravity", out, pre, info, T_chunk_cam, R_grav_cam, K)

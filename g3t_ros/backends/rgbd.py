@@ -2,15 +2,15 @@
 
 No network: pointmaps are the depth images unprojected with the intrinsics (``unproject``),
 gravity comes from the accelerometer fused with the visual rotations (``gravity_filter``),
-relative poses from ORB + PnP visual odometry refined in yaw and translation only
-(``rgbd_vo``).  Output is metric and, when frames carry accelerometer data, in the gravity
-frame G1 of the chunk's first frame (y down along gravity); otherwise in the first camera's
-frame (``frame="camera"``, logged as a warning).
+6-DoF relative poses from ORB + PnP visual odometry (``rgbd_vo``), refined by dense RGB-D
+alignment on global-shutter sources (``dense_align``).  Output is metric and, when frames carry
+accelerometer data, in the gravity frame G1 of the chunk's first frame (y down along gravity);
+otherwise in the first camera's frame (``frame="camera"``, logged as a warning).
 
 Gravity: each frame's accelerometer window, rotated into the first camera by the visual
 odometry, minus the camera's own acceleration from the odometry positions, averaged over a
-Gaussian window (``gravity_filter``); then every frame-to-frame registration is re-solved in
-yaw and translation only, with both frames' roll and pitch fixed to that gravity.
+Gaussian window (``gravity_filter``).  The poses stay as tracked: gravity only sets each
+frame's camera-to-gravity rotation and turns the chunk into its first frame's gravity frame.
 
 Registration: frame k is registered to the current keyframe (frame k-1 when that gives more
 inliers); a frame that keeps few inliers becomes the next keyframe.  This limits drift when the
@@ -38,9 +38,10 @@ that do not overlap give "loop halves do not overlap").
 ``parent`` (index each frame was registered to, -1 for frame 0), ``n_features``,
 ``features_cached`` (how many input frames' features came from the feature cache),
 ``gravity_weight`` (accelerometer weight in [0, 1]), plus ``gravity`` ("accelerometer" or
-"none"), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage; the features
-of later frames are extracted while earlier frames are tracked, so "tracking" counts only the
-time after the last frame's features were ready).
+"none"), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage: "features",
+"tracking" (PnP and dense alignment), "gravity" (the rolling-shutter re-solve and the gravity
+fusion), "pointmaps"; the features of later frames are extracted while earlier frames are
+tracked, so "tracking" counts only the time after the last frame's features were ready).
 
 Features: ORB (``g3t_ros.features``) on each frame's undistorted grey image.  ``prepare`` leaves
 them on the keyframe (``Frame.orb_features``), where the pipeline's loop detector and keyframe
@@ -85,7 +86,7 @@ from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, u
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
 from g3t_ros.features import ORB_FEATURES, OrbExtractor, OrbFeatures
 from g3t_ros.frame import Frame
-from g3t_ros.geometry import R_grav_cam_from_up
+from g3t_ros.geometry import R_grav_cam_from_up, rotation_error_deg
 from g3t_ros.geometry.rotations import R_from_quat_xyzw
 from g3t_ros.io.cameras import resolve_intrinsics
 
@@ -234,31 +235,33 @@ class RgbdBackend(Backend):
 
     # -- prediction -----------------------------------------------------------------------
     def prepare(self, frame: Frame) -> None:
-        """Prepare and cache the tracking data (lifted ORB features, dense pyramid) of ``frame`` and
-        leave its ORB features on it (nothing when the cache is off or the frame lacks depth or
-        intrinsics: ``predict`` reports those)."""
-        if self._features.size == 0:
-            return
+        """Leave the ORB features of ``frame``'s undistorted image on it and, with the cache on,
+        cache its tracking data (lifted features, dense pyramid); nothing when the frame lacks
+        depth or intrinsics (``predict`` reports those)."""
         try:
             K = self._intrinsics(frame, 0)
-            if self._features.get(frame, K) is None:
-                rgb, depth = self._images(frame, 0, K)
-                clean, _ = depth_confidence(depth, self.min_depth, self.max_depth)
-                self._features.put(frame, K, self._frame_data(frame, rgb, clean, K, keep=True))
+            if self._features.get(frame, K) is not None:
+                return
+            rgb, depth = self._images(frame, 0, K)
+            if self._features.size == 0:
+                self._orb_features(frame, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), K, keep=True)
+                return
+            clean, _ = depth_confidence(depth, self.min_depth, self.max_depth)
+            self._features.put(frame, K, self._frame_data(frame, rgb, clean, K, keep=True))
         except BackendError:
             return
 
     def _frame_data(self, frame: Frame, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray,
                     keep: bool = False) -> "_FrameData":
-        """The undistorted colour ``rgb``, its ORB features lifted with the clean ``depth`` (0 =
-        invalid) and, with dense alignment, its pyramid, of ``frame``; ``keep``: leave the ORB
-        features on the frame."""
+        """The ORB features of ``frame``'s undistorted colour ``rgb`` lifted with its clean ``depth``
+        (0 = invalid) and, with dense alignment, its pyramid; ``keep``: leave the ORB features on
+        the frame."""
         gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
         pyramid = None
         if self.dense:
             levels = dense_align.levels_for_widths(gray.shape[1], self.dense_widths)
             pyramid = dense_align.prepare_frame(gray, depth, K, levels, self.dense_points)
-        return _FrameData(rgb, lift_features(self._orb_features(frame, gray, K, keep), depth, K), pyramid)
+        return _FrameData(lift_features(self._orb_features(frame, gray, K, keep), depth, K), pyramid)
 
     def _orb_features(self, frame: Frame, gray: np.ndarray, K: np.ndarray, keep: bool) -> OrbFeatures:
         """ORB features of ``gray``, the frame's undistorted grey image: those the frame carries when
@@ -290,16 +293,17 @@ class RgbdBackend(Backend):
         n_input, (h, w) = len(frames), frames[0].size_hw
         depth = np.empty((n_input, h, w), dtype=np.float32)
         conf = np.empty_like(depth)
+        colors = [None] * n_input  # undistorted colour images
         features_done = np.zeros(n_input)
         cached = np.zeros(n_input, dtype=bool)
 
         def frame_data(i: int) -> _FrameData:
-            rgb, raw_depth = self._images(frames[i], i, Ks[i])
+            colors[i], raw_depth = self._images(frames[i], i, Ks[i])
             depth_confidence(raw_depth, self.min_depth, self.max_depth, out=(depth[i], conf[i]))
             data = self._features.get(frames[i], Ks[i])
             cached[i] = data is not None
             if data is None:
-                data = self._frame_data(frames[i], rgb, depth[i], Ks[i])
+                data = self._frame_data(frames[i], colors[i], depth[i], Ks[i])
                 self._features.put(frames[i], Ks[i], data)
             features_done[i] = time.perf_counter()
             return data
@@ -319,7 +323,7 @@ class RgbdBackend(Backend):
         t1 = min(max(features_done), t2)
         n = len(kept)
         frames, Ks, features = [frames[i] for i in kept], Ks[kept], [data[i].features for i in kept]
-        colors = np.stack([data[i].rgb for i in kept])
+        colors = np.stack([colors[i] for i in kept])
         if n < n_input:
             depth, conf = depth[kept], conf[kept]
         split = None if split is None else kept.index(split)
@@ -362,7 +366,7 @@ class RgbdBackend(Backend):
             "gravity": "none" if up_cam is None else "accelerometer",
             "dense_refined": sum(m.T_sparse is not None for _, m in pairs),
             "timing_s": {"features": round(t1 - t0, 4), "tracking": round(t2 - t1, 4),
-                         "refine": round(t3 - t2, 4), "pointmaps": round(t4 - t3, 4)},
+                         "gravity": round(t3 - t2, 4), "pointmaps": round(t4 - t3, 4)},
         }
         if cut_at is not None:
             info["cut_at"] = cut_at
@@ -457,7 +461,7 @@ class RgbdBackend(Backend):
         if result is None or result.inliers < self.dense_min_overlap * result.points:
             return match
         correction = result.T_dst_src @ np.linalg.inv(match.T_dst_src)
-        angle = np.degrees(np.arccos(np.clip((np.trace(correction[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        angle = rotation_error_deg(correction[:3, :3], np.eye(3))
         if np.linalg.norm(correction[:3, 3]) > self.dense_max_correction[0] or angle > self.dense_max_correction[1]:
             return match
         return dataclasses.replace(match, T_dst_src=result.T_dst_src, T_sparse=match.T_dst_src)
@@ -465,9 +469,8 @@ class RgbdBackend(Backend):
 
 @dataclass(frozen=True)
 class _FrameData:
-    """One frame as tracking sees it: its undistorted colour, ORB features and dense pyramid."""
+    """One frame as tracking sees it: its lifted ORB features and dense pyramid."""
 
-    rgb: np.ndarray
     features: FrameFeatures
     dense: dense_align.DenseFrame | None
 

@@ -9,18 +9,27 @@ import numpy as np
 
 from g3t_ros.model.gravity_ransac import GravityProcrustesError, camera_to_gravity_procrustes
 
+# array names: ``g3t infer``'s (the published outputs), then plain ones
+POINT_NAMES = (("world_points", "world_points_conf"), ("points", "conf"))
+
 
 def _load_npz(path: str) -> tuple[np.ndarray, np.ndarray]:
     try:
         with np.load(path) as data:
-            return data["points"], data["conf"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise GravityProcrustesError(f"cannot read {path} (need arrays 'points' (..., 3) and 'conf'): {exc}") from exc
+            for points, conf in POINT_NAMES:
+                if points in data and conf in data:
+                    return data[points], data[conf]
+    except (OSError, ValueError) as exc:
+        raise GravityProcrustesError(f"cannot read {path}: {exc}") from exc
+    raise GravityProcrustesError(f"cannot read {path}: need arrays 'world_points' (..., 3) and 'world_points_conf' "
+                                 "(as `g3t infer` writes them), or 'points' and 'conf'")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("g3t_npz", help="G3T prediction: arrays 'points' (N, H, W, 3) in the gravity frame, 'conf'")
-    parser.add_argument("vggt_npz", help="VGGT prediction of the same images: 'points' in the camera frame, 'conf'")
+    parser.add_argument("g3t_npz", help="G3T prediction (`g3t infer` output): world_points (N, H, W, 3) in the "
+                                        "gravity frame, world_points_conf")
+    parser.add_argument("vggt_npz", help="VGGT prediction of the same images (`g3t infer --model vggt`): points in "
+                                         "the camera frame")
     parser.add_argument("--iterations", type=int, default=5000)
     parser.add_argument("--samples", type=int, default=50_000, help="correspondences drawn per iteration")
     parser.add_argument("--threshold", type=float, default=0.05, help="inlier distance (normalised units)")

@@ -21,12 +21,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
+    from g3t_ros.io.atomic import write_atomic
     from g3t_ros.io.errors import InputError
     from g3t_ros.model.checkpoint import CheckpointError
     from g3t_ros.model.factory import resolve_device
-    from g3t_ros.model.inference import load_for_inference, run_network
+    from g3t_ros.model.inference import NetworkOutOfMemory, load_for_inference, run_network
 
     try:
         images, names = load_images(args.images)
@@ -38,14 +37,14 @@ def run(args: argparse.Namespace) -> int:
     print(report.summary())
     try:
         out = run_network(model, images, device)
-    except torch.OutOfMemoryError as exc:
+    except NetworkOutOfMemory as exc:
         print(f"g3t infer: out of memory on {device} for {len(images)} images at "
               f"{images.shape[3]}x{images.shape[2]}: use fewer ({exc})", file=sys.stderr)
         return 1
     out.update(decode(args.model, out, *images.shape[2:]), image_names=np.array(names))
     out_path = pathlib.Path(args.out)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(out_path, **out)
+    write_atomic(out_path, lambda f: np.savez(f, **out))  # the name as given (np.savez would add .npz)
     print(f"{len(images)} images at {images.shape[3]}x{images.shape[2]} on {device} -> {out_path}")
     if args.ply:
         n = write_confident_ply(args.ply, images, out["world_points"], out["world_points_conf"])

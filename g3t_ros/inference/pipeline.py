@@ -96,15 +96,9 @@ class InferencePipeline:
         self.backend = backend
         self.config = config or PipelineConfig()
         cfg = self.config
-        if cfg.loop_chunk_size < 1:
-            raise ValueError(f"loop_chunk_size must be >= 1, got {cfg.loop_chunk_size}")
-        if not 0 <= cfg.min_chunk_fraction <= 1:
-            raise ValueError(f"min_chunk_fraction must be in [0, 1], got {cfg.min_chunk_fraction}")
         self.min_chunk_keyframes = max(1, math.ceil(cfg.min_chunk_fraction * cfg.chunk_size))
         self._keyframes = KeyframeSelector(cfg.keyframe_every, cfg.keyframe_interval_s)
         self._chunker: Chunker[_Keyframe] = Chunker(cfg.chunk_size, cfg.overlap)
-        if cfg.archive_max_mb < 0:
-            raise ValueError(f"archive_max_mb must be >= 0, got {cfg.archive_max_mb}")
         # The newest keyframes (the chunk being filled, loop queries' neighbours) are never thinned.
         self._archive = KeyframeArchive(int(cfg.archive_max_mb * 2**20), keep_recent=2 * cfg.chunk_size)
         self._loops = LoopDetector(cfg.loop) if cfg.loops else None

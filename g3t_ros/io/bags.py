@@ -41,7 +41,7 @@ from g3t_ros.io.bag_layout import (
     same_frame,
     typestore,
 )
-from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, resolve_camera
+from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, opencv_distortion, resolve_camera
 from g3t_ros.io.encodings import decode_image, is_depth_encoding
 from g3t_ros.io.errors import BagReadError, ImageDecodeError, InputError, MissingTopicsError, SourceNotFoundError
 from g3t_ros.io.trajectory import Trajectory
@@ -211,10 +211,12 @@ class BagSource:
                 log.info("%s: camera_info holds the ROS default intrinsics; using the calibrated %s camera", self.path,
                          self._camera.name)
             return self._camera.K.copy(), self._camera.distortion_array
-        d = np.asarray(msg.d if hasattr(msg, "d") else msg.D, dtype=np.float64)
-        model = getattr(msg, "distortion_model", "")
-        distortion = d if d.size in (5, 8) and np.any(d) and model in ("plumb_bob", "rational_polynomial") else None
-        return K, distortion
+        try:
+            return K, opencv_distortion(msg.d if hasattr(msg, "d") else msg.D, getattr(msg, "distortion_model", ""))
+        except ValueError as err:
+            if self._K_info is None:
+                log.warning("%s: camera_info %s: the images are used without undistortion", self.path, err)
+            return K, None
 
     def _emit(self, ready, depth_buf, imu_buf, tf_buf) -> Iterator[Frame]:
         if not ready:

@@ -33,6 +33,22 @@ def pinhole_K(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial")  # camera_info models OpenCV's coefficients follow
+
+
+def opencv_distortion(coefficients, model: str = "plumb_bob") -> np.ndarray | None:
+    """OpenCV distortion (5,) k1, k2, p1, p2, k3 or (8,) rational of a camera description or a
+    camera_info's ``d`` and ``distortion_model``: 4 coefficients get k3 = 0; none or all zero
+    give None.  ValueError for another model or count, or a non-finite coefficient."""
+    d = np.asarray(coefficients, dtype=np.float64).ravel()
+    if d.size == 0 or (np.all(np.isfinite(d)) and not np.any(d)):
+        return None
+    if model not in DISTORTION_MODELS or d.size not in (4, 5, 8) or not np.all(np.isfinite(d)):
+        raise ValueError(f"distortion model {model!r} with {d.size} coefficients is not supported "
+                         f"({' or '.join(DISTORTION_MODELS)}: 4, 5 or 8 finite coefficients)")
+    return np.append(d, 0.0) if d.size == 4 else d
+
+
 @dataclass(frozen=True)
 class CameraPreset:
     name: str
@@ -64,6 +80,7 @@ class CameraPreset:
             fx, fy, cx, cy = (float(v) for v in values["intrinsics"])
             distortion = values.get("distortion")
             R_cam_imu = values.get("R_cam_imu")
+            distortion = None if distortion is None else opencv_distortion(distortion)
             preset = cls(str(values.get("name", "camera")), pinhole_K(fx, fy, cx, cy),
                          None if distortion is None else tuple(float(d) for d in distortion),
                          None if R_cam_imu is None else tuple(float(q) for q in R_cam_imu),
@@ -71,8 +88,6 @@ class CameraPreset:
         except (KeyError, TypeError, ValueError) as err:
             raise ValueError(f"camera description needs intrinsics [fx, fy, cx, cy] and optional distortion, "
                              f"R_cam_imu [x, y, z, w], rolling_shutter_s: {err}") from None
-        if preset.distortion is not None and len(preset.distortion) not in (4, 5, 8):
-            raise ValueError(f"distortion must hold 4, 5 or 8 coefficients, got {len(preset.distortion)}")
         if preset.R_cam_imu is not None and len(preset.R_cam_imu) != 4:
             raise ValueError(f"R_cam_imu must be a quaternion [x, y, z, w], got {list(preset.R_cam_imu)}")
         if preset.rolling_shutter_s < 0 or fx <= 0 or fy <= 0:

@@ -187,12 +187,8 @@ class DurableState:
         tmp = self._snapshots / f".tmp-{seq:08d}"
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        mapper.save(tmp / "state")
-        (tmp / "seen.json").write_text(json.dumps(seen))
-        for path in tmp.rglob("*"):
-            if path.is_file():
-                with open(path, "rb") as f:
-                    os.fsync(f.fileno())
+        mapper.save(tmp / "state")  # flushed to disk by the save
+        write_atomic(tmp / "seen.json", lambda f: f.write(json.dumps(seen).encode()))
         os.replace(tmp, self._snapshots / f"{seq:08d}")
         fsync_dir(self._snapshots)
         with self._lock:

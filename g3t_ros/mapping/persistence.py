@@ -16,13 +16,12 @@ mapper reports exactly the saved poses until the next chunk arrives.
 from __future__ import annotations
 
 import json
-import os
 import pathlib
 from dataclasses import dataclass
 
 import numpy as np
 
-from g3t_ros.io.atomic import replace_directory
+from g3t_ros.io.atomic import replace_directory, write_atomic
 from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
 from g3t_ros.mapping.chunk_store import StoredChunk
@@ -159,8 +158,7 @@ def export_outputs(mapper, directory: str | pathlib.Path) -> dict[str, pathlib.P
     write_ply(paths["map"], xyz, rgb)
     traj = mapper.trajectory()
     write_tum_trajectory(paths["trajectory"], traj.stamps_ns, traj.T_world_cam, header="g3t_ros T_map_cam")
-    tmp = paths["chunks"].with_name(f"chunks.json.tmp{os.getpid()}")
-    tmp.write_text(json.dumps({"stats": mapper.stats, "config": mapper.config.to_dict(),
-                               "chunks": chunk_summary(mapper)}, indent=1, default=str))
-    tmp.replace(paths["chunks"])
+    summary = json.dumps({"stats": mapper.stats, "config": mapper.config.to_dict(), "chunks": chunk_summary(mapper)},
+                         indent=1, default=str)
+    write_atomic(paths["chunks"], lambda f: f.write(summary.encode()))
     return paths

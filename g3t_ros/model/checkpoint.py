@@ -61,7 +61,7 @@ class LoadReport:
             text += f"; ignored {len(self.ignored)} track_head tensors (track head unused)"
         if self.converted:
             text += (f"; converted {self.converted} relative_camera_head tensors of this project's earlier layout "
-                     "to the published global_camera_head (re-save with `g3t convert-vggt` to skip this)")
+                     "to the published global_camera_head")
         return text
 
 

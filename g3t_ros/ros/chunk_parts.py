@@ -62,6 +62,9 @@ class ChunkParts:
             self._report(MapperCounter.PARTS_TIMED_OUT, f"chunk {key[0]}: only {', '.join(parts)} arrived "
                                                         f"within {self._timeout_s} s; discarded")
 
-    def clear(self) -> None:
+    def clear(self) -> int:
+        """Forget every incomplete chunk; how many parts were waiting."""
+        parts = sum(len(p) for p in self._waiting.values())
         self._waiting.clear()
         self._arrived.clear()
+        return parts

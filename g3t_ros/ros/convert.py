@@ -31,6 +31,7 @@ from std_msgs.msg import Header, String
 
 from g3t_ros.chunk import ChunkPrediction, ChunkValidationError
 from g3t_ros.geometry.rotations import pose_from_tq, tq_from_pose
+from g3t_ros.io.cameras import opencv_distortion
 from g3t_ros.io.encodings import decode_image, encode_image
 from g3t_ros.io.errors import ImageDecodeError
 
@@ -137,19 +138,13 @@ def camera_info_to_K(msg) -> np.ndarray:
     return K
 
 
-PLUMB_BOB_MODELS = ("plumb_bob", "rational_polynomial")
-
-
 def camera_info_to_distortion(msg) -> np.ndarray | None:
-    """sensor_msgs/CameraInfo -> (5,) or (8,) OpenCV distortion, or None (none, or all zero);
-    MessageError for a model other than plumb_bob / rational_polynomial."""
-    d = np.asarray(msg.d, dtype=np.float64)
-    if d.size == 0 or not np.any(d):
-        return None
-    if msg.distortion_model not in PLUMB_BOB_MODELS or d.size not in (5, 8) or not np.all(np.isfinite(d)):
-        raise MessageError(f"camera_info distortion model {msg.distortion_model!r} with {d.size} coefficients is "
-                           f"not supported (plumb_bob, rational_polynomial)")
-    return d
+    """sensor_msgs/CameraInfo -> OpenCV distortion or None (``io.cameras.opencv_distortion``);
+    MessageError for a model or coefficient count it does not take."""
+    try:
+        return opencv_distortion(msg.d, msg.distortion_model)
+    except ValueError as err:
+        raise MessageError(f"camera_info: {err}") from None
 
 
 def imu_to_accel(msg) -> np.ndarray:

@@ -53,6 +53,7 @@ class InferenceCounter(CounterName):
     IMU_INVALID = "imu_invalid"
     CAMERA_INFO_INVALID = "camera_info_invalid"
     STAMPS_IN_FUTURE = "stamps_in_future"
+    STAMPS_NOT_INCREASING = "stamps_not_increasing"  # colour images
     DEPTH_STAMPS_NOT_INCREASING = "depth_stamps_not_increasing"
     IMU_STAMPS_NOT_INCREASING = "imu_stamps_not_increasing"
     FRAMES_QUEUED = "frames_queued"
@@ -71,6 +72,7 @@ class MapperCounter(CounterName):
     CHUNKS_INVALID = "chunks_invalid"
     CHUNKS_DROPPED = "chunks_dropped"
     CHUNKS_REDELIVERED = "chunks_redelivered"
+    CHUNKS_RESET = "chunks_reset"  # queued, not yet mapped, when ~/reset emptied the map
     PARTS_DISCARDED = "parts_discarded"
     PARTS_TIMED_OUT = "parts_timed_out"
     MAPS_PUBLISHED = "maps_published"

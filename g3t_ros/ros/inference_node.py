@@ -76,7 +76,7 @@ class InferenceNode(Node):
         p = self.p = declare(self, INFERENCE_PARAMS)
         choice = config_of(BackendChoice, p)
         camera = choice.camera_preset()
-        self.pipeline = InferencePipeline(choice.make(), pipeline_config(p))
+        self.pipeline = InferencePipeline(choice.make(camera), pipeline_config(p))
         self._resume_path = self._resume(p["state_dir"])
 
         self._lock = threading.Lock()  # counters and inputs
@@ -86,7 +86,8 @@ class InferenceNode(Node):
         size = ImageSize(self._skip)
         intrinsics = Intrinsics(self._skip, size, *parameter_intrinsics(camera, p["intrinsics"]))
         stamps = StampCheck(self._skip, lambda: self.get_clock().now().nanoseconds,
-                            {"depth": InferenceCounter.DEPTH_STAMPS_NOT_INCREASING,
+                            {"image": InferenceCounter.STAMPS_NOT_INCREASING,
+                             "depth": InferenceCounter.DEPTH_STAMPS_NOT_INCREASING,
                              "imu": InferenceCounter.IMU_STAMPS_NOT_INCREASING})
         pairer = FramePairer(int(p["depth_tolerance_s"] * 1e9), int(p["imu_window_s"] * 1e9),
                              p["pairing_timeout_s"], use_depth=p["use_depth"], use_imu=p["use_imu"],
@@ -250,7 +251,6 @@ class InferenceNode(Node):
     def status(self) -> dict:
         with self._lock:
             out = dict(self.counters)
-            out["stamps_not_increasing"] = self._inputs.stamps_not_increasing
             out.update(self._worker.stats())
             out["pending_pairing"] = self._inputs.pending
             out["worker_seconds"] = round(self._worker.busy_seconds, 3)

@@ -5,9 +5,10 @@ Conventions: stamps are int nanoseconds of the message headers; sizes are (rows,
 the node's Counts).  None of these classes lock: the node calls them with its lock held.
 
 Per message (``InferenceInputs``): every stream skips stamps more than MAX_STAMP_AHEAD_NS ahead
-of the node clock, depth and IMU non-increasing stamps and the IMU non-finite samples; colour
-images are checked on their header (raw transport: encoding and size, no decoding), then the
-keyframe selector rejects non-increasing stamps and picks keyframes, and g3t_ros.ros.pairing
+of the node clock, and non-increasing stamps (``stamps_not_increasing`` for colour, and the
+depth and IMU counters), and the IMU non-finite samples; colour images are checked on their
+header (raw transport: encoding and size, no decoding), the keyframe selector picks keyframes
+and g3t_ros.ros.pairing
 pairs each keyframe with a depth image and an accelerometer window.  Released keyframes are
 decoded (``FrameDecoder``); non-keyframes never are.
 """
@@ -216,21 +217,14 @@ class InferenceInputs:
         """Keyframes waiting for their depth / IMU."""
         return self._pairer.pending
 
-    @property
-    def stamps_not_increasing(self) -> int:
-        """Colour images skipped by the keyframe selector for a non-increasing stamp."""
-        return self._selector.skipped_stamps
-
     def image(self, msg: Image | CompressedImage) -> None:
         stamp = self._received(InferenceCounter.IMAGES_RECEIVED, msg)
         if not self._stamps.accept("image", stamp):
             return
         if self._raw and not self._decoder.check_header(msg, stamp):
             return
-        skipped = self._selector.skipped_stamps
-        is_keyframe = self._selector.accept(types.SimpleNamespace(stamp_ns=stamp))
-        if self._selector.skipped_stamps == skipped:  # the selector logs the stamps it rejects
-            self._pairer.add_image(stamp, msg if is_keyframe else None)
+        is_keyframe = self._selector.accept(types.SimpleNamespace(stamp_ns=stamp))  # stamps increase here
+        self._pairer.add_image(stamp, msg if is_keyframe else None)
 
     def depth(self, msg: Image) -> None:
         stamp = self._received(InferenceCounter.DEPTH_RECEIVED, msg)

@@ -202,9 +202,10 @@ class MapperNode(Node):
         return response
 
     def _on_reset(self, request, response):
-        self._worker.clear()
+        queued = self._worker.clear()
         with self._lock:
-            self._parts.clear()
+            self.counters.add(MapperCounter.CHUNKS_RESET, queued)
+            self.counters.add(MapperCounter.PARTS_DISCARDED, self._parts.clear())
         self._drain()
         self._map.reset()
         self._publish_map()

@@ -95,12 +95,14 @@ class Worker:
                 self._changed.wait(timeout=remaining)
         return True
 
-    def clear(self) -> None:
-        """Forget the waiting items (queued calls stay)."""
+    def clear(self) -> int:
+        """Forget the waiting items (queued calls stay); how many were forgotten."""
         with self._lock:
             calls = [item for item in self._queue if isinstance(item, _InTurn)]
+            forgotten = len(self._queue) - len(calls)
             self._queue.clear()
             self._queue.extend(calls)
+        return forgotten
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Stop after the item being handled (the waiting ones are not handled); callers still
