@@ -22,7 +22,7 @@ from g3t_ros.settings import at_least, in_range, non_negative, positive, setting
 log = logging.getLogger(__name__)
 
 _THUMB_WH = (40, 30)
-_ZERO_DESCRIPTOR = np.zeros(_THUMB_WH[0] * _THUMB_WH[1], np.float32)
+_DESCRIPTOR_SIZE = _THUMB_WH[0] * _THUMB_WH[1]
 _NO_FEATURES = OrbFeatures(np.zeros((0, 2), np.float32), np.zeros((0, 32), np.uint8), 0)
 
 
@@ -75,7 +75,8 @@ class LoopDetector:
 
     def __init__(self, config: LoopConfig | None = None):
         self.config = config or LoopConfig()
-        self._descriptors: list[np.ndarray] = []
+        self._descriptors = np.zeros((64, _DESCRIPTOR_SIZE), np.float32)  # rows [0, len) in use; grows x2
+        self._count = 0
         self._features: list[OrbFeatures] = []
         self._centres: dict[int, np.ndarray] = {}
         self._view_dirs: dict[int, np.ndarray] = {}
@@ -83,13 +84,16 @@ class LoopDetector:
         self.rejected_unverified = 0
 
     def __len__(self) -> int:
-        return len(self._descriptors)
+        return self._count
 
     def add(self, rgb: np.ndarray, features: OrbFeatures) -> int:
         """Register the next keyframe: its RGB image and ORB features; returns its keyframe index."""
-        self._descriptors.append(appearance_descriptor(rgb))
+        if self._count == len(self._descriptors):
+            self._descriptors = np.concatenate([self._descriptors, np.zeros_like(self._descriptors)])
+        self._descriptors[self._count] = appearance_descriptor(rgb)
         self._features.append(features)
-        return len(self._descriptors) - 1
+        self._count += 1
+        return self._count - 1
 
     def set_pose(self, index: int, T_odom_cam: np.ndarray) -> None:
         """Odometry pose of keyframe ``index`` (metric, one segment) for spatial candidates."""
@@ -99,7 +103,7 @@ class LoopDetector:
     def forget(self, index: int) -> None:
         """Keyframe ``index`` can no longer be a loop match (its frames were thinned out of the
         keyframe archive): free its features; its descriptor becomes zero (similarity 0)."""
-        self._descriptors[index] = _ZERO_DESCRIPTOR
+        self._descriptors[index] = 0.0
         self._features[index] = _NO_FEATURES  # never verified against again
         self._centres.pop(index, None)
         self._view_dirs.pop(index, None)
@@ -117,7 +121,7 @@ class LoopDetector:
         last = query - cfg.min_gap_keyframes
         if last < 0:
             return None
-        similarity = np.stack(self._descriptors[: last + 1]) @ self._descriptors[query]
+        similarity = self._descriptors[: last + 1] @ self._descriptors[query]
         candidates: dict[int, str] = {}
         for j in np.argsort(-similarity)[: cfg.top_k]:
             if similarity[j] >= cfg.similarity_threshold:

@@ -41,7 +41,7 @@ from g3t_ros.io.bag_layout import (
     same_frame,
     typestore,
 )
-from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, opencv_distortion, resolve_camera
+from g3t_ros.io.cameras import ROS_DEFAULT_K, camera_of_source, opencv_distortion, resolve_calibration
 from g3t_ros.io.encodings import decode_image, is_depth_encoding
 from g3t_ros.io.errors import BagReadError, ImageDecodeError, InputError, MissingTopicsError, SourceNotFoundError
 from g3t_ros.io.trajectory import Trajectory
@@ -100,14 +100,8 @@ class BagSource:
         self._errors = _read_errors()
         self._intrinsics_spec = "auto" if intrinsics is None else intrinsics
         self._override = None  # (K, distortion) that replace camera_info
-        if isinstance(self._intrinsics_spec, str) and self._intrinsics_spec not in ("auto", "camera_info"):
-            camera = resolve_camera(self._intrinsics_spec)
-            self._override = (camera.K.copy(), camera.distortion_array)
-        elif not isinstance(self._intrinsics_spec, str):
-            K = np.asarray(intrinsics, dtype=np.float64)
-            if K.shape != (3, 3):
-                raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {K.shape}")
-            self._override = (K, None)
+        if not (isinstance(self._intrinsics_spec, str) and self._intrinsics_spec in ("auto", "camera_info")):
+            self._override = resolve_calibration(self._intrinsics_spec, self.path)
         self._camera = camera_of_source(self.path) if self._intrinsics_spec == "auto" else None
         self._reader = open_reader(self.path)
         self.stats.topics = {c.topic: c.msgtype for c in self._reader.connections}

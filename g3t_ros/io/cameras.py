@@ -189,13 +189,18 @@ def resolve_camera(spec) -> CameraPreset:
     raise ValueError(f"unknown camera {spec!r}: a preset ({', '.join(CAMERAS)}) or the path of a {CAMERA_FILE}")
 
 
-def resolve_intrinsics(spec, source: str | pathlib.Path) -> np.ndarray:
-    """K from ``spec``: a (3, 3) array, a preset name ('freiburg1'...), or None (the source's camera)."""
-    if spec is None:
-        return camera_or_default(source).K.copy()
-    if isinstance(spec, str):
-        return resolve_camera(spec).K.copy()
+def resolve_calibration(spec, source: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray | None]:
+    """(K, distortion) from ``spec``: a (3, 3) array (no distortion), a preset name
+    ('freiburg1'...) or camera.yaml path, or None (the source's camera)."""
+    if spec is None or isinstance(spec, str):
+        camera = camera_or_default(source) if spec is None else resolve_camera(spec)
+        return camera.K.copy(), camera.distortion_array
     K = np.asarray(spec, dtype=np.float64)
     if K.shape != (3, 3):
         raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {K.shape}")
-    return K
+    return K, None
+
+
+def resolve_intrinsics(spec, source: str | pathlib.Path) -> np.ndarray:
+    """K of ``resolve_calibration``."""
+    return resolve_calibration(spec, source)[0]

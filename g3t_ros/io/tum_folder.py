@@ -20,7 +20,7 @@ import numpy as np
 
 from g3t_ros.frame import Frame
 from g3t_ros.io.association import accel_window, nearest_within, poses_at
-from g3t_ros.io.cameras import camera_or_default, resolve_camera
+from g3t_ros.io.cameras import resolve_calibration
 from g3t_ros.io.errors import SourceNotFoundError, TumFormatError
 from g3t_ros.io.trajectory import Trajectory, read_tum_trajectory, seconds_to_ns
 
@@ -176,13 +176,8 @@ class TumFolder:
 
 def _camera_fields(intrinsics, path: pathlib.Path) -> dict:
     """K and distortion of a folder's frames from the ``intrinsics`` argument (see ``open``)."""
-    if intrinsics is None or isinstance(intrinsics, str):
-        camera = camera_or_default(path) if intrinsics is None else resolve_camera(intrinsics)
-        return {"K": camera.K.copy(), "distortion": camera.distortion_array}
-    K = np.asarray(intrinsics, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"intrinsics must be a (3, 3) matrix, got shape {K.shape}")
-    return {"K": K, "distortion": None}
+    K, distortion = resolve_calibration(intrinsics, path)
+    return {"K": K, "distortion": distortion}
 
 
 def read_tum_folder(path: str | pathlib.Path, *, assoc_tol_s: float = 0.02, accel_window_s: float = 0.05,

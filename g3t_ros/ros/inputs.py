@@ -23,7 +23,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
 from g3t_ros.frame import Frame
 from g3t_ros.inference.keyframes import KeyframeSelector
-from g3t_ros.io.cameras import CameraPreset
+from g3t_ros.io.cameras import CameraPreset, pinhole_K
 from g3t_ros.io.encodings import is_depth_encoding
 from g3t_ros.io.errors import InputError, UnsupportedEncodingError
 from g3t_ros.ros.convert import (
@@ -93,8 +93,7 @@ def parameter_intrinsics(camera: CameraPreset | None, intrinsics: list[float]) -
     K = camera.K.copy() if camera is not None else None
     distortion = camera.distortion_array if camera is not None else None
     if list(intrinsics) != [0.0] * 4:
-        fx, fy, cx, cy = intrinsics
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        K = pinhole_K(*intrinsics)
     return K, distortion
 
 
