@@ -104,6 +104,17 @@ def test_keyframe_selector_every_k_and_skips_bad_stamps():
     assert selector.skipped_stamps == 2
 
 
+@pytest.mark.parametrize("rate_hz,interval_s,step", [(10.0, 0.1, 1), (10.0, 0.15, 2), (30.0, 0.15, 5), (30.0, 0.1, 3)])
+def test_keyframe_selector_by_time_tolerates_stamp_jitter(rate_hz, interval_s, step):
+    """Stamps 1 ms early or late around a fixed rate: every step-th frame, as without jitter (a
+    frame short of the interval by less than a quarter of its stamp step is on time)."""
+    rng = np.random.default_rng(0)
+    stamps = (np.arange(60) / rate_hz * 1e9 + rng.uniform(-1e6, 1e6, 60)).astype(np.int64)
+    selector = KeyframeSelector(every=0, interval_s=interval_s)
+    accepted = [i for i, s in enumerate(stamps) if selector.accept(frame(int(s)))]
+    assert accepted == list(range(0, 60, step))
+
+
 def test_keyframe_archive_keeps_depth_lossless_in_tum_units_and_colour_close():
     rgb = textured(3, 60, 80)
     depth = np.round(np.random.default_rng(1).uniform(0.5, 4.0, (60, 80)) * 5000) / 5000

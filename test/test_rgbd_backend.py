@@ -66,18 +66,61 @@ def test_synthetic_chunk_matches_ground_truth(prediction, chunk_frames):
 
 
 def test_pnp_alone_tracks_to_centimetres(chunk_frames, seq):
-    """Without dense alignment (as for a rolling-shutter camera) the chunk is PnP-tracked."""
-    p = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER).predict(chunk_frames, 0)
-    assert p.info["dense_refined"] == 0
+    """Without dense alignment and bundle adjustment the chunk is PnP-tracked (24.5 mm measured)."""
+    pnp = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, bundle_adjust=False, **GLOBAL_SHUTTER)
+    p = pnp.predict(chunk_frames, 0)
+    assert p.info["dense_refined"] == 0 and p.info["bundle"] is None
     T_gt, T_est = _aligned_at_first(p, chunk_frames)
     assert 0.002 < ape_translation_rmse(T_gt, T_est) < 0.05
 
 
+def test_bundle_adjustment_refines_the_pnp_tracking(chunk_frames, seq):
+    """Where dense alignment is off (as for a rolling-shutter camera) the chunk's poses are
+    bundle-adjusted over its landmarks: 12.3 mm against PnP's 24.5 mm measured."""
+    pnp = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, bundle_adjust=False, **GLOBAL_SHUTTER)
+    adjusted = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER)
+    assert adjusted.bundle_adjust  # "auto": on without dense alignment
+    p_pnp, p = pnp.predict(chunk_frames, 0), adjusted.predict(chunk_frames, 0)
+    assert p.info["bundle"]["landmarks"] > 300 and p.info["bundle"]["cost_after"] < p.info["bundle"]["cost_before"]
+    assert "bundle" in p.info["timing_s"]
+    error_pnp = ape_translation_rmse(*_aligned_at_first(p_pnp, chunk_frames))
+    error = ape_translation_rmse(*_aligned_at_first(p, chunk_frames))
+    assert error < 0.6 * error_pnp and error < 0.015
+    assert ape_rotation_rmse_deg(*_aligned_at_first(p, chunk_frames)) < 0.5 * ape_rotation_rmse_deg(
+        *_aligned_at_first(p_pnp, chunk_frames))
+
+
+def test_bundle_adjustment_is_on_where_dense_alignment_is_off():
+    assert RgbdBackend(rolling_shutter_s=0.03).bundle_adjust and not RgbdBackend().bundle_adjust
+    assert RgbdBackend(bundle_adjust=True).bundle_adjust
+    with pytest.raises(ValueError, match="bundle_adjust"):
+        RgbdBackend(bundle_adjust="yes")
+
+
+def test_a_failed_bundle_adjustment_keeps_the_tracked_poses(chunk_frames, seq, monkeypatch, caplog):
+    from g3t_ros.backends import bundle
+
+    def singular(*args, **kwargs):
+        raise RuntimeError("Indeterminant linear system detected")
+
+    tracked = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, bundle_adjust=False, **GLOBAL_SHUTTER).predict(
+        chunk_frames, 0)
+    monkeypatch.setattr(bundle, "adjust", singular)
+    with caplog.at_level(logging.WARNING):
+        p = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER).predict(chunk_frames, 0)
+    assert p.info["bundle"] == {"failed": "Indeterminant linear system detected"}
+    assert "bundle adjustment failed" in caplog.text
+    np.testing.assert_allclose(p.T_chunk_cam, tracked.T_chunk_cam, atol=1e-9)
+
+
 def test_chunk_frame_is_first_gravity_frame_and_gravity_agrees_with_the_poses(prediction):
-    """The chunk frame is frame 0's gravity frame; every frame's own camera-to-gravity rotation is
-    roll and pitch only, and within 0.3 deg of the tilt its pose in the chunk frame implies."""
+    """The chunk frame is frame 0's gravity frame (by the whole chunk's estimate: roll and pitch
+    only, within 0.3 deg of frame 0's own); every frame's own camera-to-gravity rotation is roll
+    and pitch only, and within 0.3 deg of the tilt its pose in the chunk frame implies."""
     p = prediction
-    np.testing.assert_allclose(p.T_chunk_cam[0][:3, :3], p.R_grav_cam[0], atol=1e-9)
+    R_chunk_c0 = p.T_chunk_cam[0][:3, :3]
+    np.testing.assert_allclose(R_chunk_c0, R_grav_cam_from_up(R_chunk_c0.T @ [0.0, -1.0, 0.0]), atol=1e-9)
+    assert rotation_error_deg(R_chunk_c0[None], p.R_grav_cam[:1])[0] < 0.3
     np.testing.assert_allclose(p.T_chunk_cam[0][:3, 3], 0.0, atol=1e-12)
     for k in range(p.num_frames):
         up_cam = p.R_grav_cam[k].T @ [0.0, -1.0, 0.0]
@@ -321,3 +364,22 @@ def test_features_a_frame_carries_are_used_only_when_they_are_of_the_image_track
     np.testing.assert_array_equal(p.T_chunk_cam, fresh.T_chunk_cam)
     assert p.info["n_inliers"] == fresh.info["n_inliers"]
     assert all(f.orb_features.lens is None for f in distorted)  # predict leaves its frames as they came
+
+
+def test_a_bundle_adjustment_that_moves_a_pose_too_far_is_rejected(chunk_frames, seq, monkeypatch):
+    from g3t_ros.backends import bundle
+
+    adjust = bundle.adjust
+
+    def far(features, Ks, T_c0_cam, tracks, **kwargs):
+        result = adjust(features, Ks, T_c0_cam, tracks, **kwargs)
+        T = result.T_c0_cam.copy()
+        T[-1, :3, 3] += [0.5, 0.0, 0.0]
+        return dataclasses.replace(result, T_c0_cam=T)
+
+    tracked = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, bundle_adjust=False, **GLOBAL_SHUTTER).predict(
+        chunk_frames, 0)
+    monkeypatch.setattr(bundle, "adjust", far)
+    p = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER).predict(chunk_frames, 0)
+    assert p.info["bundle"]["rejected"].startswith("moved a pose by 0.5")
+    np.testing.assert_allclose(p.T_chunk_cam, tracked.T_chunk_cam, atol=1e-9)

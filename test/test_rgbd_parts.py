@@ -124,19 +124,26 @@ def test_fusion_removes_rotation_and_acceleration():
     raw = force_cam / np.linalg.norm(force_cam, axis=1, keepdims=True)
     raw_err = np.degrees(np.arccos(np.clip(np.sum(raw * up_true, axis=1), -1, 1)))
     assert raw_err.mean() > 2.0  # the acceleration tilts every raw reading
-    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
+    fused, chunk_up_ref = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
     err = np.degrees(np.arccos(np.clip(np.sum(fused * up_true, axis=1), -1, 1)))
     assert err.max() < 0.05
+    assert _angle_deg(chunk_up_ref, T_ref_cam[0, :3, :3] @ up_true[0]) < 0.05
 
 
 def test_fusion_averages_noise_and_reports_unknown_gravity():
     force_cam, T_ref_cam, t, up_true = _moving_camera(noise_deg=2.0, seed=3)
     raw = force_cam / np.linalg.norm(force_cam, axis=1, keepdims=True)
     raw_err = np.degrees(np.arccos(np.clip(np.sum(raw * up_true, axis=1), -1, 1)))
-    fused = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
+    fused, chunk_up_ref = fuse_up(force_cam, np.ones(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0)
     err = np.degrees(np.arccos(np.clip(np.sum(fused * up_true, axis=1), -1, 1)))
     assert err.mean() < 0.4 * raw_err.mean()
+    # the chunk's estimate averages every frame's reading: better than the frames' own
+    assert _angle_deg(chunk_up_ref, T_ref_cam[0, :3, :3] @ up_true[0]) < err.mean()
     assert fuse_up(force_cam, np.zeros(len(t)), t, T_ref_cam, window_s=1.0, accel_window_s=1.0) is None
+
+
+def _angle_deg(a, b):
+    return float(np.degrees(np.arccos(np.clip(np.dot(a, b) / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))))
 
 
 def test_acceleration_prior_keeps_short_fits_near_zero():
@@ -236,6 +243,7 @@ def test_rolling_shutter_correction_recovers_exact_pose():
     T_gs = np.eye(4)
     T_gs[:3, :3], T_gs[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
     assert rotation_error_deg(T_gs[:3, :3], R_true) > 0.2
-    T = correct_rolling_shutter(PairMatch(T_gs, X_src_obs, uv, 300), K, omega_src, omega_dst, 0.03, 480).T_dst_src
+    match = PairMatch(T_gs, X_src_obs, uv, 300, np.arange(300), np.arange(300))
+    T = correct_rolling_shutter(match, K, omega_src, omega_dst, 0.03, 480).T_dst_src
     assert rotation_error_deg(T[:3, :3], R_true) < 1e-3
     np.testing.assert_allclose(T[:3, 3], t_true, atol=1e-5)

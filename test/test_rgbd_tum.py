@@ -9,6 +9,8 @@ chunk's first frame (with ground truth) to the ground truth.
 """
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -84,8 +86,8 @@ def test_camera_to_gravity_on_second_half(second_half):
     _, chunks, refused, (gravity_err, _, _) = second_half
     assert refused == 0 and len(chunks) >= 6
     print(f"R_err mean {gravity_err.mean():.3f} median {np.median(gravity_err):.3f} deg over {gravity_err.size}")
-    assert gravity_err.mean() <= 1.2  # 1.14 measured
-    assert np.median(gravity_err) <= 1.1  # 1.00 measured
+    assert gravity_err.mean() <= 1.2  # 1.16 measured
+    assert np.median(gravity_err) <= 1.15  # 1.08 measured
 
 
 @pytest.mark.slow
@@ -93,7 +95,7 @@ def test_chunk_relative_poses_on_second_half(second_half):
     _, chunks, _, (_, ape_t, ape_r) = second_half
     print(f"per-chunk APE_t median {np.median(ape_t):.4f} m, APE_R median {np.median(ape_r):.3f} deg, "
           f"{len(chunks)} chunks")
-    assert np.median(ape_t) <= 0.02  # 0.0175 measured
+    assert np.median(ape_t) <= 0.016  # 0.0120 measured (0.0175 before the bundle adjustment)
     assert np.median(ape_r) <= 2.0
     assert ape_r.max() < 4.0 and ape_t.max() < 0.1  # no chunk is corrupted
 
@@ -102,7 +104,7 @@ def test_chunk_relative_poses_on_second_half(second_half):
 def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
     """No calibration by the user: what the inference node publishes on /g3t/camera_to_gravity
     (each keyframe once, from its first chunk) with the pipeline's defaults and the freiburg1
-    preset (mounting, rolling shutter, lens) over the whole sequence: mean <= 1.5 deg (1.22
+    preset (mounting, rolling shutter, lens) over the whole sequence: mean <= 1.5 deg (0.86
     measured)."""
     from g3t_ros.backends import make_backend
     from g3t_ros.eval.budget import gravity_budget
@@ -117,6 +119,36 @@ def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
     print(f"published R_err mean {published['mean']:.3f} median {published['median']:.3f} deg "
           f"over {published['count']} keyframes")
     assert published["count"] >= 110 and published["mean"] <= 1.5
+
+
+@pytest.mark.slow
+def test_g3t_map_with_the_defaults_meets_the_mapping_targets(tum_rpy, tmp_path):
+    """``g3t map`` of the folder with its defaults (the freiburg1 preset from its name): APE_t <=
+    0.018 m and delta_y <= 0.008 m (Sim(3) alignment; 0.0175 / 0.0056 measured).  The README's
+    Known limitations give the same folder started an odd number of frames later (0.027-0.031 m)."""
+    from g3t_ros.cli import main as g3t
+
+    assert g3t(["map", str(tum_rpy), "--out", str(tmp_path)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["align"] == "sim3" and metrics["pairs"] >= 110
+    assert metrics["APE_t"] <= 0.018 and metrics["delta_y"] <= 0.008
+
+
+def test_a_lost_frame_relocalises_against_the_whole_chunk(tum_frames):
+    """Frame 38 is blurred, and frames 39-42 see only what frames 4-10 saw (the camera swung back):
+    instead of cutting the chunk, frame 39 registers to an early frame of the chunk, and its pose
+    relative to that frame agrees with the ground truth (a 40 deg turn: 2.4 cm and 1.6 deg off
+    measured)."""
+    p = RgbdBackend(**CAMERAS["freiburg1"].backend_params()).predict(tum_frames[:48], 0)
+    assert "cut_at" not in p.info and p.info["skipped"] == [38] and p.num_frames == 47
+    kept = [k for k in range(48) if k != 38]
+    parent = kept[p.info["parent"][kept.index(39)]]
+    assert parent <= 12
+    T_parent_39 = np.linalg.inv(p.T_chunk_cam[kept.index(parent)]) @ p.T_chunk_cam[kept.index(39)]
+    T_gt = np.linalg.inv(tum_frames[parent].T_world_cam_gt) @ tum_frames[39].T_world_cam_gt
+    assert rotation_error_deg(T_gt[:3, :3], np.eye(3)) > 30.0
+    assert np.linalg.norm(T_parent_39[:3, 3] - T_gt[:3, 3]) < 0.035
+    assert rotation_error_deg(T_parent_39[:3, :3], T_gt[:3, :3]) < 2.5
 
 
 def test_blurred_frames_cut_the_chunk_instead_of_corrupting_it(tum_frames):

@@ -136,9 +136,11 @@ def test_input_floor_benchmark_delivers_every_input_message(synth_sequence, ros_
 def test_stream_benchmark_runs_the_pipeline_over_every_keyframe(synth_sequence):
     import argparse
 
-    from g3t_ros.bench.backend import measure
+    from g3t_ros.bench.backend import add_arguments, measure
 
-    figures = measure(argparse.Namespace(stream=str(synth_sequence), keyframe_every=KEYFRAME_EVERY, features=800,
-                                         workers=2, sequence=None, frames=25, repeats=1))
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    figures = measure(parser.parse_args(["--stream", str(synth_sequence), "--keyframe-every", str(KEYFRAME_EVERY),
+                                         "--repeats", "1"]))
     assert figures["keyframes"] == FRAMES // KEYFRAME_EVERY
     assert figures["chunks"] >= 2 and figures["pipeline_cpu_s"] > 0 and figures["cpu_ms_per_keyframe"] > 0

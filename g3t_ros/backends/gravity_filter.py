@@ -9,8 +9,10 @@ the visual odometry at high frequencies.  Every frame's specific force is rotate
 camera by the visual-odometry rotations and the camera centre's own acceleration (second
 derivative of the visual-odometry positions, from a local quadratic fit over a short window) is
 subtracted, which leaves gravity; frame k's up vector is the Gaussian-weighted mean (sigma
-``window_s`` seconds around frame k's stamp) of these vectors, rotated back into camera k.
-Rotating or accelerating the camera therefore does not tilt the estimate.
+``window_s`` seconds around frame k's stamp) of these vectors, rotated back into camera k, and
+the chunk's up vector the mean of all of them (every frame's reading through the tracked
+rotations: the best single estimate of the common camera's tilt).  Rotating or accelerating the
+camera therefore does not tilt the estimate.
 """
 from __future__ import annotations
 
@@ -83,7 +85,8 @@ def acceleration_from_positions(positions: np.ndarray, stamps_s: np.ndarray, win
 
 
 def fuse_up(force_cam: np.ndarray, weight: np.ndarray, stamps_s: np.ndarray, T_ref_cam: np.ndarray,
-            window_s: float, accel_window_s: float, fusion_stamps_s: np.ndarray | None = None) -> np.ndarray | None:
+            window_s: float, accel_window_s: float,
+            fusion_stamps_s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """Fuse per-frame accelerometer readings with the visual odometry.
 
     force_cam (N, 3) specific force in each camera (m/s^2), weight (N,), stamps_s (N,) seconds,
@@ -92,8 +95,9 @@ def fuse_up(force_cam: np.ndarray, weight: np.ndarray, stamps_s: np.ndarray, T_r
     the camera's own acceleration (short: a hand-held camera's acceleration changes within a
     second, and what the fit misses tilts gravity by |a| / g).  ``fusion_stamps_s`` (default
     ``stamps_s``) place the frames for the fusion window (a loop chunk closes the gap between its
-    halves so that both share one estimate).  Returns the (N, 3) fused unit up in each camera,
-    or None when some frame has no measurement near enough in time to be estimated.
+    halves so that both share one estimate).  Returns the (N, 3) fused unit up in each camera
+    and the (3,) unit up of the whole chunk in the reference camera, or None when some frame has
+    no measurement near enough in time to be estimated.
     """
     R_ref_cam = T_ref_cam[:, :3, :3]
     accel_ref = acceleration_from_positions(T_ref_cam[:, :3, 3], stamps_s, accel_window_s)
@@ -103,4 +107,5 @@ def fuse_up(force_cam: np.ndarray, weight: np.ndarray, stamps_s: np.ndarray, T_r
     if np.any(norm <= 1e-9 * max(1.0, float(np.abs(up_ref).sum()))):
         return None
     fused_ref /= norm[:, None]
-    return np.einsum("nji,nj->ni", R_ref_cam, fused_ref)
+    chunk_ref = up_ref.sum(axis=0)
+    return np.einsum("nji,nj->ni", R_ref_cam, fused_ref), chunk_ref / np.linalg.norm(chunk_ref)

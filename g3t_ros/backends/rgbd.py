@@ -3,24 +3,36 @@
 No network: pointmaps are the depth images unprojected with the intrinsics (``unproject``),
 gravity comes from the accelerometer fused with the visual rotations (``gravity_filter``),
 6-DoF relative poses from ORB + PnP visual odometry (``rgbd_vo``), refined by dense RGB-D
-alignment on global-shutter sources (``dense_align``).  Output is metric and, when frames carry
+alignment on global-shutter sources (``dense_align``) and by a bundle adjustment of the chunk
+over its ORB landmarks with depth on rolling-shutter ones (``bundle``).  Output is metric and, when frames carry
 accelerometer data, in the gravity frame G1 of the chunk's first frame (y down along gravity);
 otherwise in the first camera's frame (``frame="camera"``, logged as a warning).
 
 Gravity: each frame's accelerometer window, rotated into the first camera by the visual
 odometry, minus the camera's own acceleration from the odometry positions, averaged over a
-Gaussian window (``gravity_filter``).  The poses stay as tracked: gravity only sets each
-frame's camera-to-gravity rotation and turns the chunk into its first frame's gravity frame.
+Gaussian window (``gravity_filter``): each frame's camera-to-gravity rotation.  The chunk frame
+is the first camera's gravity frame by the mean of all the chunk's readings (not the first
+frame's window alone: a chunk tilted by its first frame's error tilts against its neighbours,
+which GA-Procrustes cannot undo).  The poses stay as tracked.
 
 Registration: frame k is registered to the current keyframe (frame k-1 when that gives more
 inliers); a frame that keeps few inliers becomes the next keyframe.  This limits drift when the
-camera rotates back and forth.  In a loop chunk the frames are two runs from distant places,
+camera rotates back and forth.  A frame that registers to neither is tried against every other
+tracked frame of the chunk (relocalisation: after a blurred frame, the camera has often swung
+back to a view the chunk saw seconds before).  In a loop chunk the frames are two runs from distant places,
 split at the largest gap between stamps; the first frame of the second run is registered to
 whichever frame of the first run gives most inliers (at least ``loop_min_inliers``).
 
 Rolling shutter: the Kinect colour camera reads its rows over ~30 ms while TUM freiburg1_rpy
 turns at up to ~100 deg/s; every registration is re-solved with each observation turned to its
 frame's mid-exposure instant by the odometry's angular velocity (``rolling_shutter_s``).
+
+Bundle adjustment (``bundle_adjust``, on where dense alignment is off): landmarks from the
+tracking's PnP inliers and from matches of each frame to the ``bundle_window`` frames before it
+(guided by the tracked poses), keypoints moved to mid-exposure; the chunk's poses are adjusted
+with GTSAM (``bundle``).  On TUM freiburg1_rpy (every 2nd frame of the every-3rd folder, 25/7
+chunks, aligned to ground truth each by a rigid fit) it brings the per-chunk error from 0.020 to
+0.015 m RMSE, for 0.2-0.3 s a chunk on 2 cores.
 
 Measured on TUM freiburg1_rpy (every 3rd frame; calibrated on the first half, second half in
 25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.19 / median 1.09 deg;
@@ -70,7 +82,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from g3t_ros.backends import dense_align
+from g3t_ros.backends import bundle, dense_align
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.backends.gravity_filter import fuse_up, measured_force
 from g3t_ros.backends.rgbd_vo import (
@@ -78,6 +90,9 @@ from g3t_ros.backends.rgbd_vo import (
     PairMatch,
     angular_velocity,
     correct_rolling_shutter,
+    depth_matches,
+    features_at_mid_exposure,
+    gate_matches,
     lift_features,
     match_pair,
 )
@@ -143,6 +158,21 @@ class RgbdBackend(Backend):
     rolling_shutter_s: colour readout time, top to bottom row (Kinect v1: about 0.03 s, set by
                       the camera presets); the registrations are re-solved for it with the
                       odometry's angular velocity.  0 (default): a global-shutter camera.
+    bundle_adjust:    adjust the chunk's poses over its ORB landmarks with depth (``bundle``):
+                      True, False, or "auto" = where dense alignment is off (rolling-shutter
+                      cameras, whose keypoints it moves to mid-exposure).
+    bundle_window, bundle_min_views: the landmarks link each frame's keypoints to its tracking
+                      parent's and, by matches guided by the tracked poses, to the
+                      ``bundle_window`` frames before it; only landmarks seen by at least
+                      ``bundle_min_views`` frames are adjusted.
+    bundle_iterations, bundle_pixel_sigma, bundle_depth_noise_per_m: Levenberg-Marquardt
+                      iterations; pixel noise (pixels) and depth noise (sigma_z = this x z^2,
+                      1/m) of the observations.  The Kinect's own depth noise is about 0.0015-
+                      0.003 / m, but at ORB keypoints (edges, corners) its readings are far less
+                      consistent: on TUM freiburg1_rpy the per-chunk error is lowest at 0.03-0.06
+                      (0.013-0.015 m pose-fit RMSE, against 0.038 m at 0.0015).
+    bundle_max_correction: (metres, degrees) the adjustment may move a tracked pose at most;
+                      beyond it the tracked poses are kept (``info["bundle"]["rejected"]``).
     workers:          threads for the per-frame work (depth cleaning, ORB, pointmaps), besides
                       the caller's thread, which tracks.
     feature_cache:    frames whose tracking data (lifted features, dense pyramid) are kept for later
@@ -160,7 +190,9 @@ class RgbdBackend(Backend):
                  max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
                  dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
                  dense_max_correction=(0.15, 8.0), dense_min_overlap: float = 0.3, rolling_shutter_s: float = 0.0,
-                 workers: int = 2,
+                 bundle_adjust="auto", bundle_window: int = 1, bundle_min_views: int = 3, bundle_iterations: int = 3,
+                 bundle_pixel_sigma: float = 1.0, bundle_depth_noise_per_m: float = 0.06,
+                 bundle_max_correction=(0.15, 8.0), workers: int = 2,
                  feature_cache: int = 32):
         self.K_default = None if intrinsics is None else resolve_intrinsics(intrinsics, "")
         self.imu_axes = imu_axes
@@ -199,6 +231,19 @@ class RgbdBackend(Backend):
         self.dense_sigma_intensity = float(dense_sigma_intensity)
         self.dense_max_correction = (float(dense_max_correction[0]), float(dense_max_correction[1]))
         self.dense_min_overlap = float(dense_min_overlap)
+        if bundle_adjust not in ("auto", True, False):
+            raise ValueError(f"bundle_adjust must be 'auto', true or false, got {bundle_adjust!r}")
+        self.bundle_adjust = not self.dense if bundle_adjust == "auto" else bool(bundle_adjust)
+        if (bundle_window < 0 or bundle_min_views < 2 or bundle_iterations < 1 or bundle_pixel_sigma <= 0
+                or bundle_depth_noise_per_m <= 0):
+            raise ValueError("need bundle_window >= 0, bundle_min_views >= 2, bundle_iterations >= 1, "
+                             "bundle_pixel_sigma > 0 and bundle_depth_noise_per_m > 0")
+        self.bundle_window = int(bundle_window)
+        self.bundle_min_views = int(bundle_min_views)
+        self.bundle_iterations = int(bundle_iterations)
+        self.bundle_pixel_sigma = float(bundle_pixel_sigma)
+        self.bundle_depth_noise_per_m = float(bundle_depth_noise_per_m)
+        self.bundle_max_correction = (float(bundle_max_correction[0]), float(bundle_max_correction[1]))
         if workers < 1 or feature_cache < 0:
             raise ValueError("need workers >= 1 and feature_cache >= 0")
         self.workers = int(workers)
@@ -311,6 +356,11 @@ class RgbdBackend(Backend):
         pending = [pool.submit(frame_data, i) for i in range(n_input)]
         try:
             split = _loop_split(frames) if kind == "loop" else None
+            # the bundle adjustment's descriptor matches, made on the pool while the tracking runs
+            near_matches = {(i, k): pool.submit(lambda i, k: depth_matches(pending[i].result().features,
+                                                                            pending[k].result().features), i, k)
+                            for k in range(n_input) for i in range(max(0, k - self.bundle_window), k)
+                            if self.bundle_adjust and not (split is not None and i < split <= k)}
             # each registration is refined on the pool as soon as its PnP pose is known
             refine = ((lambda match, src, dst: pool.submit(self._refine, match, pending[src].result(),
                                                            pending[dst].result()))
@@ -337,18 +387,31 @@ class RgbdBackend(Backend):
             pairs = [(p, _rolling_shutter_corrected(m, Ks[k], omega[p], omega[k], self.rolling_shutter_s, h))
                      for k, (p, m) in enumerate(pairs, start=1)]
             T_c0_cam = _chain(pairs, [m.T_dst_src for _, m in pairs])
+        t_bundle = time.perf_counter()
+        bundle_info = None
+        if self.bundle_adjust and pairs:
+            global_shutter_features = features
+            if self.rolling_shutter_s > 0:
+                omega = angular_velocity(T_c0_cam[:, :3, :3], stamps_s, split)
+                h = frames[0].size_hw[0]
+                global_shutter_features = list(pool.map(lambda k: features_at_mid_exposure(
+                    features[k], Ks[k], omega[k], self.rolling_shutter_s, h), range(n)))
+            T_c0_cam, bundle_info = self._bundle_adjusted(global_shutter_features, Ks, pairs, T_c0_cam, kept,
+                                                          near_matches)
+        t_bundle = time.perf_counter() - t_bundle
         force, weight = measured_force(frames, axes=self.imu_axes, R_cam_imu=self.R_cam_imu,
                                        norm_sigma=self.accel_norm_sigma)
-        up_cam = fuse_up(force, weight, stamps_s, T_c0_cam, self.gravity_window_s, self.accel_window_s,
-                         fusion_stamps_s=_close_gap(stamps_s, split)) if weight.any() else None
-        if up_cam is None:
+        fused = fuse_up(force, weight, stamps_s, T_c0_cam, self.gravity_window_s, self.accel_window_s,
+                        fusion_stamps_s=_close_gap(stamps_s, split)) if weight.any() else None
+        if fused is None:
             log.warning("chunk %d: no usable accelerometer data, predicting in the camera frame", chunk_id)
             frame_name, R_grav_cam, T_chunk_cam = "camera", np.tile(np.eye(3), (n, 1, 1)), T_c0_cam
         else:
             frame_name = "gravity"
+            up_cam, up_c0_chunk = fused
             R_grav_cam = np.stack([R_grav_cam_from_up(u) for u in up_cam])
             G0 = np.eye(4)
-            G0[:3, :3] = R_grav_cam[0]
+            G0[:3, :3] = R_grav_cam_from_up(up_c0_chunk)
             T_chunk_cam = G0 @ T_c0_cam
         t3 = time.perf_counter()
 
@@ -363,10 +426,12 @@ class RgbdBackend(Backend):
             "features_cached": int(cached.sum()),
             "skipped": [i for i in range(n_input if cut_at is None else cut_at) if i not in kept],
             "gravity_weight": weight.round(4).tolist(),
-            "gravity": "none" if up_cam is None else "accelerometer",
+            "gravity": "none" if fused is None else "accelerometer",
             "dense_refined": sum(m.T_sparse is not None for _, m in pairs),
+            "bundle": bundle_info,
             "timing_s": {"features": round(t1 - t0, 4), "tracking": round(t2 - t1, 4),
-                         "gravity": round(t3 - t2, 4), "pointmaps": round(t4 - t3, 4)},
+                         "bundle": round(t_bundle, 4), "gravity": round(t3 - t2 - t_bundle, 4),
+                         "pointmaps": round(t4 - t3, 4)},
         }
         if cut_at is not None:
             info["cut_at"] = cut_at
@@ -415,6 +480,13 @@ class RgbdBackend(Backend):
                     best, best_n, best_parent = match, n_inl, p
                 if k != split and n_inl >= self.keyframe_inliers:
                     break
+            if best is None and k != split:  # lost: relocalise against the chunk's other tracked frames
+                for p in range(len(kept)):
+                    if p in candidates:
+                        continue
+                    match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k])
+                    if match is not None and n_inl > best_n:
+                        best, best_n, best_parent = match, n_inl, p
             if k == split and best_n < self.loop_min_inliers:
                 best = None
             if best is not None:
@@ -445,6 +517,40 @@ class RgbdBackend(Backend):
             raise BackendError(f"tracking lost: no two of the chunk's {len(data)} frames register "
                                f"(need {self.min_inliers} PnP inliers)")
         return kept, pairs, None
+
+    def _bundle_adjusted(self, features: list[FrameFeatures], Ks: np.ndarray, pairs: list[tuple[int, PairMatch]],
+                         T_c0_cam: np.ndarray, kept: list[int],
+                         near_matches: dict[tuple[int, int], Future]) -> tuple[np.ndarray, dict]:
+        """``T_c0_cam`` of the tracked frames ``kept`` bundle-adjusted (``bundle``) over the
+        tracking's inliers and the ``near_matches`` (descriptor matches between input frames, by
+        input index) that the tracked poses confirm, with a summary for ``info``; the tracked poses
+        and the reason when the adjustment fails or moves a pose by more than
+        ``bundle_max_correction`` (a wrong minimum)."""
+        matches = [(parent, k, m.src_idx, m.dst_idx) for k, (parent, m) in enumerate(pairs, start=1)]
+        for k in range(1, len(kept)):
+            for i in range(k):
+                near = near_matches.get((kept[i], kept[k]))
+                if near is None or i == pairs[k - 1][0]:
+                    continue
+                matches.append((i, k, *gate_matches(features[i], features[k], *near.result(),
+                                                    np.linalg.inv(T_c0_cam[k]) @ T_c0_cam[i], Ks[k], self.ransac_px)))
+        tracks = bundle.link_tracks([f.count for f in features], matches, self.bundle_min_views)
+        try:
+            result = bundle.adjust(features, Ks, T_c0_cam, tracks, pixel_sigma=self.bundle_pixel_sigma,
+                                   depth_noise_per_m=self.bundle_depth_noise_per_m,
+                                   iterations=self.bundle_iterations)
+        except RuntimeError as error:
+            log.warning("bundle adjustment failed, keeping the tracked poses: %s", error)
+            return T_c0_cam, {"failed": str(error)}
+        summary = {"landmarks": result.landmarks, "observations": result.observations,
+                   "iterations": result.iterations, "cost_before": round(result.error_before, 2),
+                   "cost_after": round(result.error_after, 2)}
+        shift_m, turn_deg = _largest_correction(T_c0_cam, result.T_c0_cam)
+        if shift_m > self.bundle_max_correction[0] or turn_deg > self.bundle_max_correction[1]:
+            log.warning("bundle adjustment moved a pose by %.3f m / %.2f deg: keeping the tracked poses",
+                        shift_m, turn_deg)
+            return T_c0_cam, {**summary, "rejected": f"moved a pose by {shift_m:.3f} m / {turn_deg:.2f} deg"}
+        return result.T_c0_cam, summary
 
     def _match(self, src, dst, K):
         return match_pair(src, dst, K, min_inliers=self.min_inliers, ransac_px=self.ransac_px,
@@ -551,6 +657,13 @@ def _close_gap(stamps_s: np.ndarray, split: int | None) -> np.ndarray:
     out = stamps_s.copy()
     out[split:] -= steps[split - 1] - typical
     return out
+
+
+def _largest_correction(T_before: np.ndarray, T_after: np.ndarray) -> tuple[float, float]:
+    """The largest change of a camera centre (metres) and orientation (degrees) between two
+    (N, 4, 4) pose sets."""
+    shift = float(np.linalg.norm(T_after[:, :3, 3] - T_before[:, :3, 3], axis=1).max())
+    return shift, float(rotation_error_deg(T_after[:, :3, :3], T_before[:, :3, :3]).max())
 
 
 def _chain(pairs: list[tuple[int, PairMatch]], T_dst_src: list[np.ndarray]) -> np.ndarray:

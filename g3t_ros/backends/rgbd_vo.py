@@ -4,10 +4,13 @@ A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints (``g3t_ros.features``)
 with src's depth, matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst;
 ``cv2.solvePnPRansac`` (AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with
 the refined pose) gives ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter``
-re-solves a pair with every observation moved to its frame's mid-exposure instant.
+re-solves a pair with every observation moved to its frame's mid-exposure instant
+(``to_mid_exposure``).  ``depth_matches`` then ``gate_matches`` match two frames whose relative
+pose is known.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -35,12 +38,15 @@ class FrameFeatures:
 
 @dataclass(frozen=True)
 class PairMatch:
-    """Result of registering src to dst: pose, RANSAC inliers (src 3-D points, dst pixels)."""
+    """Result of registering src to dst: pose, RANSAC inliers (src 3-D points, dst pixels, and
+    the indices of both into the frames' ``FrameFeatures``)."""
 
     T_dst_src: np.ndarray  # (4, 4)
     X_src: np.ndarray  # (n, 3) float64 inlier points in the src camera frame
     uv_dst: np.ndarray  # (n, 2) float64 their pixels in dst
     n_inliers: int
+    src_idx: np.ndarray  # (n,) intp feature indices in src
+    dst_idx: np.ndarray  # (n,) intp feature indices in dst
     T_sparse: np.ndarray | None = None  # the PnP pose, when T_dst_src was refined from it
 
 
@@ -52,8 +58,7 @@ def lift_features(orb: OrbFeatures, depth: np.ndarray, K: np.ndarray) -> FrameFe
     col = np.clip(np.rint(uv[:, 0]).astype(np.intp), 0, w - 1)
     row = np.clip(np.rint(uv[:, 1]).astype(np.intp), 0, h - 1)
     z = depth[row, col]
-    rays = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones_like(z)], axis=1)
-    return FrameFeatures(uv, orb.desc, (rays * z[:, None]).astype(np.float32), z > 0)
+    return FrameFeatures(uv, orb.desc, (pixel_rays(K, uv) * z[:, None]).astype(np.float32), z > 0)
 
 
 def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inliers: int,
@@ -66,8 +71,9 @@ def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inl
     qi, ti = mutual_nearest(src.desc[src_idx], dst.desc)
     if qi.size < min_inliers:
         return None, 0
-    X = src.xyz[src_idx[qi]].astype(np.float64)
-    uv = dst.uv[ti].astype(np.float64)
+    src_idx, dst_idx = src_idx[qi], ti
+    X = src.xyz[src_idx].astype(np.float64)
+    uv = dst.uv[dst_idx].astype(np.float64)
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
         X, uv, K, None, iterationsCount=int(ransac_iters), reprojectionError=float(ransac_px),
         confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
@@ -86,7 +92,26 @@ def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inl
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
     T[:3, 3] = tvec.ravel()
-    return PairMatch(T, X, uv, n), n
+    return PairMatch(T, X, uv, n, src_idx[inl], dst_idx[inl]), n
+
+
+def depth_matches(src: FrameFeatures, dst: FrameFeatures) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual-nearest ORB matches of src keypoints with depth to dst keypoints: (src indices, dst
+    indices), for ``gate_matches`` once the pose is known."""
+    src_idx = np.flatnonzero(src.has_depth)
+    qi, ti = mutual_nearest(src.desc[src_idx], dst.desc)
+    return src_idx[qi], ti
+
+
+def gate_matches(src: FrameFeatures, dst: FrameFeatures, src_idx: np.ndarray, dst_idx: np.ndarray,
+                 T_dst_src: np.ndarray, K: np.ndarray, max_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The matches (src keypoints with depth, dst keypoints) that the known pose ``T_dst_src``
+    projects within ``max_px`` pixels of each other."""
+    X_dst = src.xyz[src_idx].astype(np.float64) @ T_dst_src[:3, :3].T + T_dst_src[:3, 3]
+    front = X_dst[:, 2] > 1e-6
+    near = np.zeros(len(src_idx), dtype=bool)
+    near[front] = np.linalg.norm(_project(K, X_dst[front]) - dst.uv[dst_idx[front]], axis=1) < max_px
+    return src_idx[near], dst_idx[near]
 
 
 def angular_velocity(R_ref_cam: np.ndarray, stamps_s: np.ndarray, split: int | None = None) -> np.ndarray:
@@ -106,33 +131,46 @@ def angular_velocity(R_ref_cam: np.ndarray, stamps_s: np.ndarray, split: int | N
     return omega
 
 
-def _turn(vectors: np.ndarray, omega: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """Rotate each (n, 3) vector by exp([omega dt_i]x)."""
-    return np.einsum("nij,nj->ni", Rotation.from_rotvec(dt[:, None] * omega[None, :]).as_matrix(), vectors)
+def to_mid_exposure(x_cam: np.ndarray, K: np.ndarray, omega: np.ndarray, readout_s: float, height: int) -> np.ndarray:
+    """(n, 3) camera-frame points (or rays) as a rolling-shutter camera would have seen them at
+    the middle of its exposure.
+
+    Row v is read ``(v - H/2) / H * readout_s`` after the middle of the frame, while the camera
+    turns at ``omega`` (rad/s, its own frame; translation during the readout is neglected), so a
+    point seen at row v is turned by ``exp(omega dt)`` into the mid-exposure camera.
+    """
+    dt = ((K[1, 1] * x_cam[:, 1] / x_cam[:, 2] + K[1, 2]) - height / 2) / height * readout_s
+    return np.einsum("nij,nj->ni", Rotation.from_rotvec(dt[:, None] * omega[None, :]).as_matrix(), x_cam)
+
+
+def features_at_mid_exposure(features: FrameFeatures, K: np.ndarray, omega: np.ndarray, readout_s: float,
+                             height: int) -> FrameFeatures:
+    """``features`` of a rolling-shutter frame moved to its mid-exposure instant
+    (``to_mid_exposure``): points with depth turned, every keypoint re-projected."""
+    x = np.where(features.has_depth[:, None], features.xyz.astype(np.float64),
+                 pixel_rays(K, features.uv.astype(np.float64)))
+    x = to_mid_exposure(x, K, omega, readout_s, height)
+    xyz = np.where(features.has_depth[:, None], x, 0.0).astype(np.float32)
+    return dataclasses.replace(features, uv=_project(K, x).astype(np.float32), xyz=xyz)
 
 
 def correct_rolling_shutter(match: PairMatch, K: np.ndarray, omega_src: np.ndarray, omega_dst: np.ndarray,
                             readout_s: float, height: int) -> PairMatch:
-    """Re-solve ``match`` (6 DoF, LM from its pose) for a rolling-shutter camera.
-
-    Row v is read ``(v - H/2) / H * readout_s`` after the middle of the frame, while the camera
-    turns at ``omega`` (rad/s, its own frame; translation during the readout is neglected), so an
-    observation at row v is turned by ``exp(omega dt)`` into the mid-exposure camera; the src
-    points (lifted at their own rows) likewise.
-    """
-    X = match.X_src
-    dt_src = ((K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]) - height / 2) / height * readout_s
-    X = _turn(X, omega_src, dt_src)
-    uv = match.uv_dst
-    rays = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))])
-    rays = _turn(rays, omega_dst, (uv[:, 1] - height / 2) / height * readout_s)
-    uv = _project(K, rays)
+    """Re-solve ``match`` (6 DoF, LM from its pose) for a rolling-shutter camera: the src points
+    and the dst rays are moved to their frames' mid-exposure instants (``to_mid_exposure``)."""
+    X = to_mid_exposure(match.X_src, K, omega_src, readout_s, height)
+    uv = _project(K, to_mid_exposure(pixel_rays(K, match.uv_dst), K, omega_dst, readout_s, height))
     rvec = cv2.Rodrigues(match.T_dst_src[:3, :3])[0]
     rvec, tvec = cv2.solvePnPRefineLM(X, uv, K, None, rvec, match.T_dst_src[:3, 3].reshape(3, 1).copy())
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
     T[:3, 3] = tvec.ravel()
-    return PairMatch(T, X, uv, match.n_inliers)
+    return dataclasses.replace(match, T_dst_src=T, X_src=X, uv_dst=uv)
+
+
+def pixel_rays(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(n, 3) rays (z = 1) of (n, 2) pixels."""
+    return np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0], (uv[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(uv))])
 
 
 def _project(K: np.ndarray, x: np.ndarray) -> np.ndarray:

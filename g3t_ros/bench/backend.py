@@ -2,6 +2,9 @@
 
 Frames come from ``--sequence`` (a TUM folder or bag: its first ``--frames`` frames) or, by
 default, from the built-in synthetic scene (``g3t_ros.synth``) at 640x480 and 10 Hz.  The
+backend takes the source's camera preset (``--camera`` to override) as ``g3t map`` does: a
+freiburg1 sequence is tracked for its rolling shutter (bundle adjustment), the synthetic scene
+for a global shutter (dense alignment).  The
 chunk is predicted ``--repeats`` times after one warm-up, with the backend's feature cache off
 (every prediction extracts all its frames, as a chunk of new frames would); the figures are
 wall-clock seconds, plus the process CPU time (which other load on a shared machine does not
@@ -33,6 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="instead: feed every --keyframe-every-th frame of this TUM folder or bag through the "
                              "inference pipeline (chunks, loops, keyframe archive), as inference_node's worker does, "
                              "and report its CPU time (no ROS)")
+    parser.add_argument("--camera", help="camera preset or camera.yaml of the frames (default: the source's, "
+                                         "g3t_synth for the synthetic scene)")
     parser.add_argument("--keyframe-every", type=int, default=5,
                         help="with --stream: keyframe every k-th frame (default 5)")
 
@@ -47,15 +52,27 @@ def _frames(args: argparse.Namespace) -> tuple[list, str]:
     return list(render_sequence(SynthConfig(frames=args.frames, fps=10.0))), "synthetic 640x480 @ 10 Hz"
 
 
+def _backend(args: argparse.Namespace, source: str | None, **params):
+    """The rgbd backend with the camera preset of ``source`` (None: the synthetic scene)."""
+    from g3t_ros.backends import make_backend
+    from g3t_ros.io.cameras import CAMERAS, camera_or_default, resolve_camera
+
+    if args.camera:
+        camera = resolve_camera(args.camera)
+    else:
+        camera = CAMERAS["g3t_synth"] if source is None else camera_or_default(source)
+    return make_backend("rgbd", camera=camera, intrinsics=camera.K, n_features=args.features, workers=args.workers,
+                        **params)
+
+
 def measure_stream(args: argparse.Namespace) -> dict:
     """The pipeline's CPU time over a whole sequence: what the inference node's worker needs."""
-    from g3t_ros.backends.rgbd import RgbdBackend
     from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
     from g3t_ros.io.sources import open_sequence
     from g3t_ros.ros import convert
 
     frames = [f for i, f in enumerate(open_sequence(args.stream)) if i % args.keyframe_every == 0]
-    backend = RgbdBackend(intrinsics="freiburg1", n_features=args.features, workers=args.workers)
+    backend = _backend(args, args.stream)
     pipeline = InferencePipeline(backend, PipelineConfig(keyframe_every=1))
     t0, c0 = time.perf_counter(), time.process_time()
     predictions = [p for f in frames for p in pipeline.push(f)] + pipeline.flush()
@@ -82,12 +99,10 @@ def measure(args: argparse.Namespace) -> dict:
     if args.stream:
         return measure_stream(args)
 
-    from g3t_ros.backends.rgbd import RgbdBackend
-
     frames, source = _frames(args)
     if len(frames) < 2:
         raise SystemExit(f"g3t bench backend: need at least 2 frames, got {len(frames)}")
-    backend = RgbdBackend(intrinsics="freiburg1", n_features=args.features, workers=args.workers, feature_cache=0)
+    backend = _backend(args, args.sequence, feature_cache=0)
     prediction = backend.predict(frames, 0)  # warm-up (ray grid cache, OpenCV allocations)
     times, cpu_times, stages = [], [], []
     for i in range(max(1, args.repeats)):
@@ -112,6 +127,8 @@ def measure(args: argparse.Namespace) -> dict:
         "repeats": len(times),
         "cpu_count": os.cpu_count(),
         "workers": backend.workers,
+        "rolling_shutter_s": backend.rolling_shutter_s,
+        "refinement": "dense alignment" if backend.dense else "bundle adjustment" if backend.bundle_adjust else "none",
         "load_average": [round(x, 2) for x in os.getloadavg()],
         "target_s": TARGET_S,
         "meets_target": median <= TARGET_S,

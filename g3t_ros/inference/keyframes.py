@@ -18,8 +18,10 @@ KEYFRAME_INTERVAL_S = 0.15  # every 5th image of a 30 Hz stream (the paper's TUM
 class KeyframeSelector:
     """Selects a keyframe whenever ``interval_s`` seconds of stamps have passed since the last one
     (``every`` = 0), or every ``every``-th frame (``every`` >= 1).  By time, one default suits a
-    30 Hz stream and a subsampled folder alike.  Frames whose stamp does not increase (duplicates,
-    out-of-order delivery) are rejected, logged and counted in ``skipped_stamps``."""
+    30 Hz stream and a subsampled folder alike; stamps jitter, so a frame short of the interval by
+    at most a quarter of its own stamp step counts as on time.  Frames whose stamp does not
+    increase (duplicates, out-of-order delivery) are rejected, logged and counted in
+    ``skipped_stamps``."""
 
     def __init__(self, every: int = 0, interval_s: float = KEYFRAME_INTERVAL_S):
         if every < 0:
@@ -40,12 +42,14 @@ class KeyframeSelector:
             log.warning("frame stamp %d ns does not increase (last %d ns): skipped (%d so far)",
                         frame.stamp_ns, self._last_stamp_ns, self.skipped_stamps)
             return False
+        step_ns = None if self._last_stamp_ns is None else frame.stamp_ns - self._last_stamp_ns
         self._last_stamp_ns = frame.stamp_ns
         if self.every:
             is_keyframe = self._count % self.every == 0
             self._count += 1
         else:
-            is_keyframe = self._last_keyframe_ns is None or frame.stamp_ns - self._last_keyframe_ns >= self.interval_ns
+            is_keyframe = (self._last_keyframe_ns is None
+                           or frame.stamp_ns - self._last_keyframe_ns >= self.interval_ns - step_ns // 4)
         if is_keyframe:
             self._last_keyframe_ns = frame.stamp_ns
         return is_keyframe
