@@ -49,7 +49,8 @@ class Tracks:
 @dataclass(frozen=True)
 class BundleResult:
     """Adjusted poses (N, 4, 4) T_c0_cam and what the adjustment had: landmarks, observations,
-    iterations, and the robust cost (sum of squared whitened residuals) before and after."""
+    iterations, and GTSAM's robust cost (half the sum of the Cauchy losses of the whitened
+    residuals) before and after."""
 
     T_c0_cam: np.ndarray
     landmarks: int

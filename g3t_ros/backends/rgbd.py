@@ -35,8 +35,8 @@ chunks, aligned to ground truth each by a rigid fit) it brings the per-chunk err
 0.015 m RMSE, for 0.2-0.3 s a chunk on 2 cores.
 
 Measured on TUM freiburg1_rpy (every 3rd frame; calibrated on the first half, second half in
-25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.19 / median 1.09 deg;
-per-chunk APE_t median 0.024 m, APE_R median 1.64 deg.
+25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.16 / median 1.08 deg;
+per-chunk APE_t median 0.012 m, APE_R median 1.79 deg.
 
 Tracking loss: a frame that cannot be registered (fewer than ``min_inliers`` PnP inliers, e.g.
 motion blur or no texture) is left out of the prediction (``info["skipped"]``) when the frames
