@@ -165,3 +165,19 @@ def test_features_at_mid_exposure_agree_with_the_rolling_shutter_resolve():
     np.testing.assert_allclose(src_mid.xyz[match.src_idx], resolved.X_src, atol=1e-5)
     np.testing.assert_allclose(dst_mid.uv[match.dst_idx], resolved.uv_dst, atol=1e-3)
     assert np.array_equal(dst_mid.has_depth, dst.has_depth)
+
+
+def test_a_frame_with_too_few_observations_is_held_where_the_tracking_put_it():
+    """A frame that keeps only a handful of observations is held at its given pose (the damping
+    would let it drift); the others are adjusted."""
+    rng = np.random.default_rng(4)
+    T_true, points = _scene(rng, n_frames=6)
+    features = _with_descriptors_all(_features(T_true, points, rng, pixel_noise=0.5), rng)
+    T_init = _perturbed(T_true, rng, angle_rad=0.002, shift_m=0.005)
+    few = np.arange(5)  # frame 5 sees 5 of the points
+    pairs = [(i, k, a, b) if k != 5 else (i, k, a[few], b[few]) for i, k, a, b in _all_pairs(features, 2)]
+    result = adjust(features, _Ks(features), T_init, link_tracks([f.count for f in features], pairs),
+                    pixel_sigma=0.5, depth_noise_per_m=1e-3)
+    assert result.held == 1
+    np.testing.assert_allclose(result.T_c0_cam[5], T_init[5], atol=1e-6)
+    assert _position_rmse(result.T_c0_cam[1:5], T_true[1:5]) < 0.2 * _position_rmse(T_init[1:5], T_true[1:5])

@@ -107,7 +107,7 @@ def test_keyframe_selector_every_k_and_skips_bad_stamps():
 @pytest.mark.parametrize("rate_hz,interval_s,step", [(10.0, 0.1, 1), (10.0, 0.15, 2), (30.0, 0.15, 5), (30.0, 0.1, 3)])
 def test_keyframe_selector_by_time_tolerates_stamp_jitter(rate_hz, interval_s, step):
     """Stamps 1 ms early or late around a fixed rate: every step-th frame, as without jitter (a
-    frame short of the interval by less than a quarter of its stamp step is on time)."""
+    frame short of the interval by at most a quarter of its stamp step is on time)."""
     rng = np.random.default_rng(0)
     stamps = (np.arange(60) / rate_hz * 1e9 + rng.uniform(-1e6, 1e6, 60)).astype(np.int64)
     selector = KeyframeSelector(every=0, interval_s=interval_s)

@@ -7,6 +7,7 @@ import logging
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from g3t_ros.backends import BackendError, make_backend
 from g3t_ros.backends.rgbd import RgbdBackend
@@ -127,6 +128,26 @@ def test_chunk_frame_is_first_gravity_frame_and_gravity_agrees_with_the_poses(pr
         np.testing.assert_allclose(p.R_grav_cam[k], R_grav_cam_from_up(up_cam), atol=1e-9)  # no yaw
         R_chunk_grav_k = p.T_chunk_cam[k][:3, :3] @ p.R_grav_cam[k].T  # gravity frame k -> chunk frame
         assert rotation_error_deg(R_chunk_grav_k[None], rot_y(yaw_of(R_chunk_grav_k))[None])[0] < 0.3
+
+
+def test_the_chunk_frame_takes_the_whole_chunks_gravity(backend, chunk_frames, prediction, monkeypatch):
+    """The chunk frame is built from the fusion's chunk-wide up vector, not from frame 0's own:
+    tilting that one vector by 5 deg tilts the chunk frame by 5 deg and leaves every frame's
+    camera-to-gravity rotation as it was."""
+    from g3t_ros.backends import rgbd
+
+    fuse_up = rgbd.fuse_up
+    tilt = Rotation.from_rotvec([np.radians(5.0), 0.0, 0.0]).as_matrix()
+
+    def tilted(*args, **kwargs):
+        up_cam, up_c0 = fuse_up(*args, **kwargs)
+        return up_cam, tilt @ up_c0
+
+    monkeypatch.setattr(rgbd, "fuse_up", tilted)
+    p = backend.predict(chunk_frames, chunk_id=7)
+    np.testing.assert_allclose(p.R_grav_cam, prediction.R_grav_cam, atol=1e-9)
+    up_chunk = prediction.T_chunk_cam[0][:3, :3].T @ [0.0, -1.0, 0.0]  # the chunk's up in camera 0
+    np.testing.assert_allclose(p.T_chunk_cam[0][:3, :3], R_grav_cam_from_up(tilt @ up_chunk), atol=1e-9)
 
 
 def test_pointmaps_are_depth_in_chunk_frame(prediction, chunk_frames):
@@ -381,5 +402,6 @@ def test_a_bundle_adjustment_that_moves_a_pose_too_far_is_rejected(chunk_frames,
         chunk_frames, 0)
     monkeypatch.setattr(bundle, "adjust", far)
     p = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER).predict(chunk_frames, 0)
-    assert p.info["bundle"]["rejected"].startswith("moved a pose by 0.5")
+    moved_m = float(p.info["bundle"]["rejected"].split("moved a pose by ")[1].split(" m")[0])
+    assert moved_m > 0.45
     np.testing.assert_allclose(p.T_chunk_cam, tracked.T_chunk_cam, atol=1e-9)

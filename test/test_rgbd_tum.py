@@ -86,8 +86,8 @@ def test_camera_to_gravity_on_second_half(second_half):
     _, chunks, refused, (gravity_err, _, _) = second_half
     assert refused == 0 and len(chunks) >= 6
     print(f"R_err mean {gravity_err.mean():.3f} median {np.median(gravity_err):.3f} deg over {gravity_err.size}")
-    assert gravity_err.mean() <= 1.2  # 1.16 measured
-    assert np.median(gravity_err) <= 1.15  # 1.08 measured
+    assert gravity_err.mean() <= 1.2  # 1.17 measured
+    assert np.median(gravity_err) <= 1.15  # 1.07 measured
 
 
 @pytest.mark.slow
@@ -95,7 +95,7 @@ def test_chunk_relative_poses_on_second_half(second_half):
     _, chunks, _, (_, ape_t, ape_r) = second_half
     print(f"per-chunk APE_t median {np.median(ape_t):.4f} m, APE_R median {np.median(ape_r):.3f} deg, "
           f"{len(chunks)} chunks")
-    assert np.median(ape_t) <= 0.016  # 0.0120 measured (0.0175 before the bundle adjustment)
+    assert np.median(ape_t) <= 0.016  # 0.0131 measured (0.0175 before the bundle adjustment)
     assert np.median(ape_r) <= 2.0
     assert ape_r.max() < 4.0 and ape_t.max() < 0.1  # no chunk is corrupted
 
@@ -104,7 +104,7 @@ def test_chunk_relative_poses_on_second_half(second_half):
 def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
     """No calibration by the user: what the inference node publishes on /g3t/camera_to_gravity
     (each keyframe once, from its first chunk) with the pipeline's defaults and the freiburg1
-    preset (mounting, rolling shutter, lens) over the whole sequence: mean <= 1.5 deg (0.86
+    preset (mounting, rolling shutter, lens) over the whole sequence: mean <= 1.5 deg (0.88
     measured)."""
     from g3t_ros.backends import make_backend
     from g3t_ros.eval.budget import gravity_budget

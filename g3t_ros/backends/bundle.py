@@ -10,7 +10,8 @@ with the square of the depth, sigma_z = ``depth_noise_per_m`` z^2 (a structured-
 sensor's: constant in disparity), so uR - uL has sigma fx b depth_noise_per_m pixels.  The cost is
 Cauchy-robust, so that a wrong match has next to no pull.  The keypoints are taken as a
 global-shutter camera sees them (a rolling-shutter frame's moved to mid-exposure first:
-``rgbd_vo.features_at_mid_exposure``).  Gauge: the first camera stays where it is.
+``rgbd_vo.features_at_mid_exposure``).  Gauge: the first camera stays where it is, and so does
+a frame with too few observations to place it.
 
 Poses are T_c0_cam (x_c0 = T x_cam, metres), as the tracking chains them.
 """
@@ -29,7 +30,8 @@ VIRTUAL_BASELINE_M = 0.075  # sets only the units of the depth residual: a Kinec
 # Cauchy scales on the whitened residual's norm: the 95 % chi-square quantiles of 3 (stereo) and
 # 2 (projection) degrees of freedom (ORB-SLAM's outlier thresholds)
 _ROBUST_STEREO, _ROBUST_MONO = float(np.sqrt(7.815)), float(np.sqrt(5.991))
-_GAUGE_SIGMA = 1e-6  # of the prior that holds the first pose (rad, m)
+_GAUGE_SIGMA = 1e-6  # of the priors that hold the first pose and weakly observed ones (rad, m)
+MIN_FRAME_OBSERVATIONS = 15  # a frame seen in fewer is held where the tracking put it
 
 
 @dataclass(frozen=True)
@@ -49,13 +51,14 @@ class Tracks:
 @dataclass(frozen=True)
 class BundleResult:
     """Adjusted poses (N, 4, 4) T_c0_cam and what the adjustment had: landmarks, observations,
-    iterations, and GTSAM's robust cost (half the sum of the Cauchy losses of the whitened
-    residuals) before and after."""
+    iterations, the frames held at their given pose for too few observations, and GTSAM's robust
+    cost (the sum of its Cauchy losses of the whitened residuals) before and after."""
 
     T_c0_cam: np.ndarray
     landmarks: int
     observations: int
     iterations: int
+    held: int
     error_before: float
     error_after: float
 
@@ -75,13 +78,14 @@ def link_tracks(n_keypoints: Sequence[int], matches: Iterable[tuple[int, int, np
     for i, j, a, b in sorted(matches, key=lambda m: (m[1], m[0])):
         if not i < j:
             raise ValueError(f"matches must run from an earlier to a later frame, got {i} -> {j}")
+        first = _first_occurrences(a) & _first_occurrences(b)  # a keypoint matched twice: its first match
+        a, b = a[first], b[first]
         lm = landmark_of[i][a]
         new = lm < 0
         lm[new] = np.arange(last_frame.size, last_frame.size + int(new.sum()))
         landmark_of[i][a[new]] = lm[new]
         last_frame = np.concatenate([last_frame, np.full(int(new.sum()), i)])
         joins = (landmark_of[j][b] < 0) & (last_frame[lm] < j)
-        joins[np.setdiff1d(np.arange(b.size), np.unique(b, return_index=True)[1])] = False  # b twice: the first
         landmark_of[j][b[joins]] = lm[joins]
         last_frame[lm[joins]] = j
     frame = np.concatenate([np.full(n, f, np.intp) for f, n in enumerate(n_keypoints)]) if n_keypoints else \
@@ -96,11 +100,19 @@ def link_tracks(n_keypoints: Sequence[int], matches: Iterable[tuple[int, int, np
     return Tracks(frame[keep], keypoint[keep], relabelled.astype(np.intp))
 
 
+def _first_occurrences(values: np.ndarray) -> np.ndarray:
+    """(n,) bool: True at the first occurrence of each value."""
+    first = np.zeros(values.size, dtype=bool)
+    first[np.unique(values, return_index=True)[1]] = True
+    return first
+
+
 def adjust(features: Sequence[FrameFeatures], Ks: np.ndarray, T_c0_cam: np.ndarray, tracks: Tracks, *,
            pixel_sigma: float = 1.0, depth_noise_per_m: float = 0.06, iterations: int = 5) -> BundleResult:
     """Adjust the poses ``T_c0_cam`` (N, 4, 4) of frames with ``features`` (keypoints in pixels
-    of their (N, 3, 3) intrinsics ``Ks``) over the landmarks ``tracks``.  Raises RuntimeError
-    (GTSAM's) when the system is singular."""
+    of their (N, 3, 3) intrinsics ``Ks``) over the landmarks ``tracks``.  A frame with fewer than
+    ``MIN_FRAME_OBSERVATIONS`` observations is held at its given pose (the damping would let it
+    drift).  Raises RuntimeError (GTSAM's) should the linear system still be singular."""
     x_cam, has_depth = _observations(features, Ks, tracks)
     keep = _placeable(tracks, has_depth)
     frame, landmark = tracks.frame[keep], np.unique(tracks.landmark[keep], return_inverse=True)[1]
@@ -110,7 +122,11 @@ def adjust(features: Sequence[FrameFeatures], Ks: np.ndarray, T_c0_cam: np.ndarr
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     for f, T in enumerate(T_c0_cam):
         values.insert(X(f), gtsam.Pose3(T))
-    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(T_c0_cam[0]), gtsam.noiseModel.Isotropic.Sigma(6, _GAUGE_SIGMA)))
+    observations = np.bincount(frame, minlength=len(T_c0_cam))
+    held = [f for f in range(len(T_c0_cam)) if f == 0 or observations[f] < MIN_FRAME_OBSERVATIONS]
+    hold = gtsam.noiseModel.Isotropic.Sigma(6, _GAUGE_SIGMA)
+    for f in held:  # the gauge (frame 0) and the frames too weakly observed to move
+        graph.add(gtsam.PriorFactorPose3(X(f), gtsam.Pose3(T_c0_cam[f]), hold))
     x_c0 = np.einsum("nij,nj->ni", T_c0_cam[frame, :3, :3], x_cam) + T_c0_cam[frame, :3, 3]
     sums = np.zeros((n_landmarks, 3))
     np.add.at(sums, landmark[has_depth], x_c0[has_depth])
@@ -147,7 +163,7 @@ def adjust(features: Sequence[FrameFeatures], Ks: np.ndarray, T_c0_cam: np.ndarr
     error_before = graph.error(values)
     result = optimizer.optimize()
     T_adjusted = np.stack([result.atPose3(X(f)).matrix() for f in range(len(T_c0_cam))])
-    return BundleResult(T_adjusted, n_landmarks, int(frame.size), int(optimizer.iterations()),
+    return BundleResult(T_adjusted, n_landmarks, int(frame.size), int(optimizer.iterations()), len(held) - 1,
                         float(error_before), float(graph.error(result)))
 
 

@@ -28,15 +28,18 @@ turns at up to ~100 deg/s; every registration is re-solved with each observation
 frame's mid-exposure instant by the odometry's angular velocity (``rolling_shutter_s``).
 
 Bundle adjustment (``bundle_adjust``, on where dense alignment is off): landmarks from the
-tracking's PnP inliers and from matches of each frame to the ``bundle_window`` frames before it
-(guided by the tracked poses), keypoints moved to mid-exposure; the chunk's poses are adjusted
-with GTSAM (``bundle``).  On TUM freiburg1_rpy (every 2nd frame of the every-3rd folder, 25/7
-chunks, aligned to ground truth each by a rigid fit) it brings the per-chunk error from 0.020 to
-0.015 m RMSE, for 0.2-0.3 s a chunk on 2 cores.
+tracking's PnP inliers and from descriptor matches of each frame to the ``bundle_window`` input
+frames before it (made on the worker threads during the tracking, kept where the tracked poses
+confirm them), keypoints moved to mid-exposure; the chunk's poses are adjusted with GTSAM
+(``bundle``).  On TUM freiburg1_rpy (every 2nd frame of the every-3rd folder, as the 0.15 s
+keyframes take it, 25/7 chunks, each aligned to ground truth by a rigid fit) it brings the
+per-chunk error from 0.020 to 0.016 m RMSE (test/test_rgbd_tum.py, every frame of the second
+half, first-frame aligned: median 0.0175 -> 0.0131 m), for 0.17-0.20 s of a chunk's 0.68-0.73 s
+(``g3t bench backend --sequence``, 2 cores).
 
 Measured on TUM freiburg1_rpy (every 3rd frame; calibrated on the first half, second half in
-25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.16 / median 1.08 deg;
-per-chunk APE_t median 0.012 m, APE_R median 1.79 deg.
+25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.17 / median 1.07 deg;
+per-chunk APE_t median 0.013 m, APE_R median 1.72 deg.
 
 Tracking loss: a frame that cannot be registered (fewer than ``min_inliers`` PnP inliers, e.g.
 motion blur or no texture) is left out of the prediction (``info["skipped"]``) when the frames
@@ -162,9 +165,9 @@ class RgbdBackend(Backend):
                       True, False, or "auto" = where dense alignment is off (rolling-shutter
                       cameras, whose keypoints it moves to mid-exposure).
     bundle_window, bundle_min_views: the landmarks link each frame's keypoints to its tracking
-                      parent's and, by matches guided by the tracked poses, to the
-                      ``bundle_window`` frames before it; only landmarks seen by at least
-                      ``bundle_min_views`` frames are adjusted.
+                      parent's and, by descriptor matches that the tracked poses confirm, to the
+                      ``bundle_window`` input frames before it (a skipped frame leaves a gap);
+                      only landmarks seen by at least ``bundle_min_views`` frames are adjusted.
     bundle_iterations, bundle_pixel_sigma, bundle_depth_noise_per_m: Levenberg-Marquardt
                       iterations; pixel noise (pixels) and depth noise (sigma_z = this x z^2,
                       1/m) of the observations.  The Kinect's own depth noise is about 0.0015-
@@ -354,9 +357,11 @@ class RgbdBackend(Backend):
             return data
 
         pending = [pool.submit(frame_data, i) for i in range(n_input)]
+        near_matches: dict[tuple[int, int], Future] = {}
         try:
             split = _loop_split(frames) if kind == "loop" else None
             # the bundle adjustment's descriptor matches, made on the pool while the tracking runs
+            # (each waits only on frames' data, which the pool, first in first out, took up before)
             near_matches = {(i, k): pool.submit(lambda i, k: depth_matches(pending[i].result().features,
                                                                             pending[k].result().features), i, k)
                             for k in range(n_input) for i in range(max(0, k - self.bundle_window), k)
@@ -367,8 +372,16 @@ class RgbdBackend(Backend):
                       if self.dense else None)
             kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split, refine)
             pairs = [(parent, match.result() if isinstance(match, Future) else match) for parent, match in pairs]
+        except BaseException:
+            for future in near_matches.values():
+                future.cancel()
+            raise
         finally:  # a frame's input error (no depth, bad size) comes before any tracking error
             data = [f.result() for f in pending]
+        tracked_pairs = {(kept[p], kept[k]) for k, (p, _) in enumerate(pairs, start=1)}
+        for pair, future in near_matches.items():  # those the adjustment will not take
+            if pair in tracked_pairs or not set(pair) <= set(kept):
+                future.cancel()
         t2 = time.perf_counter()
         t1 = min(max(features_done), t2)
         n = len(kept)
@@ -455,11 +468,13 @@ class RgbdBackend(Backend):
         Keyframe scheme against drift: frame k is registered to the current keyframe when they
         share at least ``keyframe_inliers`` inliers; otherwise to whichever of the keyframe and
         the last tracked frame gives more, and frame k becomes the keyframe.  A frame that
-        registers to neither (motion blur, no texture) is skipped when a later frame registers
-        again; a run of more than ``max_skipped_frames`` such frames cuts the chunk at the first
-        of them, or, while only the first frame is tracked, drops that frame instead (it was the
-        bad one).  The first frame of a loop chunk's second half tries every tracked frame of the
-        first half and keeps the one with most inliers.
+        registers to neither is tried against every other tracked frame (relocalisation: one PnP
+        each, for lost frames only) and keeps the one with most inliers.  A frame that registers
+        to none (motion blur, no texture) is skipped when a later frame registers again; a run
+        of more than ``max_skipped_frames`` such frames cuts the chunk at the first of them, or,
+        while only the first frame is tracked, drops that frame instead (it was the bad one).
+        The first frame of a loop chunk's second half tries every tracked frame of the first
+        half and keeps the one with most inliers.
         """
         kept: list[int] = [0]
         pairs: list[tuple[int, PairMatch]] = []
@@ -542,7 +557,7 @@ class RgbdBackend(Backend):
         except RuntimeError as error:
             log.warning("bundle adjustment failed, keeping the tracked poses: %s", error)
             return T_c0_cam, {"failed": str(error)}
-        summary = {"landmarks": result.landmarks, "observations": result.observations,
+        summary = {"landmarks": result.landmarks, "observations": result.observations, "held": result.held,
                    "iterations": result.iterations, "cost_before": round(result.error_before, 2),
                    "cost_after": round(result.error_after, 2)}
         shift_m, turn_deg = _largest_correction(T_c0_cam, result.T_c0_cam)

@@ -19,7 +19,8 @@ class KeyframeSelector:
     """Selects a keyframe whenever ``interval_s`` seconds of stamps have passed since the last one
     (``every`` = 0), or every ``every``-th frame (``every`` >= 1).  By time, one default suits a
     30 Hz stream and a subsampled folder alike; stamps jitter, so a frame short of the interval by
-    at most a quarter of its own stamp step counts as on time.  Frames whose stamp does not
+    at most a quarter of its own stamp step counts as on time (a stream whose frames are at least
+    4/5 of the interval apart thus keyframes every frame).  Frames whose stamp does not
     increase (duplicates, out-of-order delivery) are rejected, logged and counted in
     ``skipped_stamps``."""
 
