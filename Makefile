@@ -6,6 +6,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 # Keep DDS on loopback for everything started from here (tests, demo, benchmarks).
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+# CPU profile of the test run (test/cpu_profile.py): native, or lower (every numeric library one
+# instruction-set level below this CPU, one thread).  .ci/run runs both.
+CPU_PROFILE ?= native
 
 .PHONY: venv test demo bench clean
 
@@ -20,7 +23,8 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(PY) -m pytest test; rc=$$?; \
+	$(PY) test/cpu_profile.py describe $(CPU_PROFILE)
+	env $$($(PY) test/cpu_profile.py env $(CPU_PROFILE)) $(PY) -m pytest test; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests: failing"; exit 1; fi; exit $$rc
 
 demo: $(STAMP)

@@ -43,6 +43,15 @@ def checkpoints(tmp_path_factory):
     return paths
 
 
+def assert_equal_to_float32_scale(actual, expected, err_msg: str = "") -> None:
+    """Equal up to 1e-5 x the largest magnitude in ``expected``: float32 inference on the same
+    input agrees to the last bits only on one CPU and one memory layout (MKL and oneDNN choose
+    kernels by both; 4.7e-7 of the scale seen between two layouts on an AVX2 CPU)."""
+    expected = np.asarray(expected, dtype=np.float64)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-5 * max(np.abs(expected).max(), 1e-30),
+                               err_msg=err_msg)
+
+
 def run_infer(*argv) -> int:
     return g3t(["infer", *map(str, argv)])
 
@@ -60,14 +69,14 @@ def test_infer_outputs_and_agreement_with_the_backend(images_dir, checkpoints, t
     chunk = make_backend("g3t", checkpoint=str(checkpoints["g3t"]), size="tiny",
                          device="cpu").predict(list(read_image_folder(images_dir)), chunk_id=0)
     assert chunk.info["fov_clamped"] == 0
-    same = dict(rtol=1e-6, atol=1e-7)  # one code path: the same model, preprocessing and decoding
-    np.testing.assert_allclose(chunk.points, out["world_points"], **same)
-    np.testing.assert_allclose(chunk.conf, out["world_points_conf"], **same)
-    np.testing.assert_allclose(chunk.depth, out["depth"][..., 0], **same)
-    np.testing.assert_allclose(chunk.depth_conf, out["depth_conf"], **same)
-    np.testing.assert_allclose(chunk.T_chunk_cam, np.linalg.inv(out["w2c"]), rtol=1e-6, atol=1e-9)
-    np.testing.assert_allclose(chunk.intrinsics, out["intrinsics"], rtol=1e-9)
-    np.testing.assert_allclose(chunk.R_grav_cam, out["R_grav_cam"], atol=1e-9)
+    # the same model, preprocessing and decoding, fed by two readers of the same images
+    assert_equal_to_float32_scale(chunk.points, out["world_points"])
+    assert_equal_to_float32_scale(chunk.conf, out["world_points_conf"])
+    assert_equal_to_float32_scale(chunk.depth, out["depth"][..., 0])
+    assert_equal_to_float32_scale(chunk.depth_conf, out["depth_conf"])
+    assert_equal_to_float32_scale(chunk.T_chunk_cam, np.linalg.inv(out["w2c"]))
+    assert_equal_to_float32_scale(chunk.intrinsics, out["intrinsics"])
+    assert_equal_to_float32_scale(chunk.R_grav_cam, out["R_grav_cam"])
     xyz, rgb = read_ply(ply)
     keep = out["world_points_conf"] >= 0.75 * out["world_points_conf"].mean()
     np.testing.assert_array_equal(xyz, out["world_points"][keep])
@@ -81,9 +90,9 @@ def test_infer_takes_npy_as_it_is_and_vggt(images_dir, checkpoints, tmp_path):
         assert run_infer(checkpoints["g3t"], source, "--out", tmp_path / name, "--size", "tiny", "--device", "cpu") == 0
     from_npy, from_dir = np.load(tmp_path / "npy.npz"), np.load(tmp_path / "dir.npz")
     assert list(from_npy["image_names"]) == [f"images.npy[{i}]" for i in range(S)]
-    for key in from_dir.files:
+    for key in from_dir.files:  # the same pixels, another buffer: MKL's kernels move the last bits
         if key != "image_names":
-            np.testing.assert_array_equal(from_npy[key], from_dir[key])
+            assert_equal_to_float32_scale(from_npy[key], from_dir[key], err_msg=key)
     np.save(tmp_path / "small.npy", images[:, :, :280, :392])  # any multiple of 14 is used as it is
     assert run_infer(checkpoints["vggt"], tmp_path / "small.npy", "--out", tmp_path / "vggt.npz", "--size", "tiny",
                      "--device", "cpu", "--model", "vggt") == 0

@@ -2,6 +2,7 @@
 handling of bad input."""
 from __future__ import annotations
 
+import collections
 import dataclasses
 import logging
 
@@ -328,21 +329,29 @@ def test_loop_chunk_without_overlap_is_refused(backend, seq):
 
 
 def _spy(monkeypatch, owner, name) -> list:
-    """Wrap ``owner.name`` so that each call's (args, result) is recorded; returns the record."""
+    """Wrap ``owner.name`` so that each call's [args, result] is recorded (result None when the call
+    raised); returns the record."""
     calls, function = [], getattr(owner, name)
 
     def spied(*args):
-        calls.append((args, function(*args)))
-        return calls[-1][1]
+        call = [args, None]
+        calls.append(call)
+        call[1] = function(*args)
+        return call[1]
 
     monkeypatch.setattr(owner, name, spied)
     return calls
 
 
 def test_the_pipeline_extracts_each_keyframe_once_for_the_loop_detector_and_the_tracker(seq, monkeypatch):
-    """Every 2nd frame a keyframe (52), 10/3 chunks, the revisit at frame 100 closes a loop: each
-    keyframe's ORB features are extracted once (by the backend's prepare), and the very same
-    objects are what the loop detector verifies with and what tracking lifts, loop chunks included."""
+    """Every 2nd frame a keyframe (52), 10/3 chunks, the revisit at frame 100 makes loop chunks:
+    each keyframe's ORB features are extracted once (by the backend's prepare), and the very same
+    objects are what the loop detector verifies with and what tracking lifts, loop chunks included.
+
+    Counted per keyframe, whatever RANSAC decides at its margins: a keyframe is lifted once for
+    the sequential chunks (the feature cache serves the overlap) and once more for every loop
+    chunk that holds it, whether or not that loop chunk is then accepted (its archived keyframes
+    are new frames to the cache, with the features they carried)."""
     from g3t_ros.backends import rgbd
     from g3t_ros.features import OrbExtractor
     from g3t_ros.inference.loops import LoopConfig, LoopDetector
@@ -351,16 +360,21 @@ def test_the_pipeline_extracts_each_keyframe_once_for_the_loop_detector_and_the_
     extractions = _spy(monkeypatch, OrbExtractor, "__call__")
     loop_adds = _spy(monkeypatch, LoopDetector, "add")
     lifts = _spy(monkeypatch, rgbd, "lift_features")
+    predictions = _spy(monkeypatch, RgbdBackend, "_predict")  # (self, frames, chunk_id, kind, pool)
     config = PipelineConfig(chunk_size=10, overlap=3, keyframe_every=2, loop=LoopConfig(min_gap_keyframes=20))
     pipeline = InferencePipeline(RgbdBackend(R_cam_imu=seq.R_cam_imu, **GLOBAL_SHUTTER), config)
-    out = [p for i in range(len(seq)) for p in pipeline.push(seq[i])] + pipeline.flush()
-    loops = [p for p in out if p.kind == "loop"]
-    assert pipeline.stats["keyframes"] == 52 and len(loops) >= 1
+    for i in range(len(seq)):
+        pipeline.push(seq[i])
+    pipeline.flush()
+    loop_chunks = [args[1] for args, _ in predictions if args[3] == "loop"]
+    assert pipeline.stats["keyframes"] == 52 and loop_chunks
     extracted = [id(features) for _, features in extractions]
     assert len(extracted) == 52
     assert [id(args[2]) for args, _ in loop_adds] == extracted  # add(self, rgb, features)
-    assert {id(args[0]) for args, _ in lifts} == set(extracted)  # lift_features(orb, depth, K)
-    assert len(lifts) == 52 + sum(p.num_frames for p in loops)  # loop-chunk frames: the archived features
+    lifted = collections.Counter(id(args[0]) for args, _ in lifts)  # lift_features(orb, depth, K)
+    in_loops = collections.Counter(id(frame.orb_features) for frames in loop_chunks for frame in frames)
+    assert set(lifted) == set(extracted) and set(in_loops) <= set(extracted)
+    assert {features: lifted[features] - in_loops[features] for features in extracted} == dict.fromkeys(extracted, 1)
 
 
 def test_features_a_frame_carries_are_used_only_when_they_are_of_the_image_tracked(chunk_frames, monkeypatch):

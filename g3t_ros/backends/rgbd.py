@@ -137,7 +137,12 @@ class RgbdBackend(Backend):
     accel_norm_sigma: m/s^2; accelerometer samples are weighted by their distance from 1 g.
     min_depth, max_depth: metres; readings outside are invalid (confidence 0).
     n_features:       ORB features per frame.
-    ransac_px, ransac_iters: PnP-RANSAC inlier threshold (pixels) and iterations.
+    ransac_px, ransac_iters: PnP-RANSAC inlier threshold (pixels) and most iterations.  OpenCV
+                      stops as soon as 99.9 % confidence is reached, so a well-matched pair takes
+                      a few dozen; a pair with 30 % inliers (a loop bridge, a relocalisation, a
+                      fast turn) needs about 800 for its 4-point AP3P samples, and at a cap of 100
+                      it found its consensus in only about half the draws: which half moved with
+                      the last bits of the CPU (issue 23).
     min_inliers:      fewest PnP inliers for a frame to count as tracked.
     keyframe_inliers: a tracked frame with fewer inliers than this becomes the keyframe.
     loop_min_inliers: fewest inliers to accept the bridge between a loop chunk's halves (a
@@ -188,7 +193,7 @@ class RgbdBackend(Backend):
     def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 2.0,
                  accel_window_s: float = 0.3,
                  accel_norm_sigma: float = 0.5, min_depth: float = 0.3, max_depth: float = 5.0,
-                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 100,
+                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 1000,
                  min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
                  max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
                  dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
