@@ -137,12 +137,12 @@ class RgbdBackend(Backend):
     accel_norm_sigma: m/s^2; accelerometer samples are weighted by their distance from 1 g.
     min_depth, max_depth: metres; readings outside are invalid (confidence 0).
     n_features:       ORB features per frame.
-    ransac_px, ransac_iters: PnP-RANSAC inlier threshold (pixels) and most iterations.  OpenCV
-                      stops as soon as 99.9 % confidence is reached, so a well-matched pair takes
-                      a few dozen; a pair with 30 % inliers (a loop bridge, a relocalisation, a
-                      fast turn) needs about 800 for its 4-point AP3P samples, and at a cap of 100
-                      it found its consensus in only about half the draws: which half moved with
-                      the last bits of the CPU (issue 23).
+    ransac_px, ransac_iters: PnP-RANSAC inlier threshold (pixels) and most iterations (OpenCV
+                      stops once 99.9 % confidence is reached: a well-matched pair takes a few dozen).
+    loop_ransac_iters: most PnP-RANSAC iterations for the bridge between a loop chunk's halves,
+                      whose pairs hold 30 % inliers or fewer: their 4-point AP3P samples need
+                      about 850 draws for 99.9 %, and at 100 the bridge found its consensus in
+                      only about half the draws, which half moving with the CPU's last bits.
     min_inliers:      fewest PnP inliers for a frame to count as tracked.
     keyframe_inliers: a tracked frame with fewer inliers than this becomes the keyframe.
     loop_min_inliers: fewest inliers to accept the bridge between a loop chunk's halves (a
@@ -193,7 +193,8 @@ class RgbdBackend(Backend):
     def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 2.0,
                  accel_window_s: float = 0.3,
                  accel_norm_sigma: float = 0.5, min_depth: float = 0.3, max_depth: float = 5.0,
-                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 1000,
+                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 100,
+                 loop_ransac_iters: int = 1000,
                  min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
                  max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
                  dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
@@ -216,6 +217,7 @@ class RgbdBackend(Backend):
         self.accel_norm_sigma = float(accel_norm_sigma)
         self.min_depth, self.max_depth = float(min_depth), float(max_depth)
         self.ransac_px, self.ransac_iters = float(ransac_px), int(ransac_iters)
+        self.loop_ransac_iters = int(loop_ransac_iters)
         self.min_inliers = int(min_inliers)
         self.max_skipped_frames = int(max_skipped_frames)
         self.keyframe_inliers = int(keyframe_inliers)
@@ -494,8 +496,9 @@ class RgbdBackend(Backend):
             else:
                 candidates = (keyframe, last) if keyframe < last else (last,)
             best, best_n, best_parent = None, -1, -1
+            iters = self.loop_ransac_iters if k == split else self.ransac_iters
             for p in candidates:
-                match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k])
+                match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k], iters)
                 if n_inl > best_n:
                     best, best_n, best_parent = match, n_inl, p
                 if k != split and n_inl >= self.keyframe_inliers:
@@ -504,7 +507,7 @@ class RgbdBackend(Backend):
                 for p in range(len(kept)):
                     if p in candidates:
                         continue
-                    match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k])
+                    match, n_inl = self._match(data[kept[p]].features, data[k].features, Ks[k], self.ransac_iters)
                     if match is not None and n_inl > best_n:
                         best, best_n, best_parent = match, n_inl, p
             if k == split and best_n < self.loop_min_inliers:
@@ -572,9 +575,9 @@ class RgbdBackend(Backend):
             return T_c0_cam, {**summary, "rejected": f"moved a pose by {shift_m:.3f} m / {turn_deg:.2f} deg"}
         return result.T_c0_cam, summary
 
-    def _match(self, src, dst, K):
+    def _match(self, src, dst, K, ransac_iters: int):
         return match_pair(src, dst, K, min_inliers=self.min_inliers, ransac_px=self.ransac_px,
-                          ransac_iters=self.ransac_iters)
+                          ransac_iters=ransac_iters)
 
     def _refine(self, match: PairMatch, src: "_FrameData", dst: "_FrameData") -> PairMatch:
         """``match`` with its pose refined by dense alignment from the PnP pose (kept as
