@@ -54,7 +54,8 @@ def test_report_writes_figures_summary_and_metrics(tmp_path, capsys):
     make_run(tmp_path / "run")
     assert main(["report", str(tmp_path / "run")]) == 0
     run = tmp_path / "run"
-    for name in ("trajectory_topdown.png", "vertical_error.png", "chunk_errors.png", "map_topdown.png"):
+    for name in ("trajectory_topdown.png", "vertical_error.png", "chunk_errors.png", "map_topdown.png",
+                 "map_perspective.png"):
         image = matplotlib.image.imread(run / name)
         assert image.ndim == 3 and image.shape[0] > 400 and image.shape[1] > 400, name
     saved = json.loads((run / "eval.json").read_text())
@@ -88,7 +89,7 @@ def test_report_without_ground_truth_draws_what_it_can(tmp_path, capsys):
     make_run(tmp_path / "run", with_gt=False)
     assert main(["report", str(tmp_path / "run")]) == 0
     files = {p.name for p in (tmp_path / "run").iterdir()}
-    assert {"trajectory_topdown.png", "map_topdown.png", "report.md"} <= files
+    assert {"trajectory_topdown.png", "map_topdown.png", "map_perspective.png", "report.md"} <= files
     assert "vertical_error.png" not in files and "eval.json" not in files
     assert "no groundtruth.txt" in (tmp_path / "run" / "report.md").read_text()
 

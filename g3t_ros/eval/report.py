@@ -15,8 +15,10 @@ Run directory layout (what ``g3t map --out DIR``, the ROS replay and the mapper'
                       --save-gt-cloud``); with map.ply and groundtruth.txt adds ACC, COMP, NC
 
 Outputs (in --out, default RUN_DIR): ``report.md``, ``eval.json`` (evaluate_trajectories' dict),
-``trajectory_topdown.png``, ``vertical_error.png``, ``chunk_errors.png``, ``map_topdown.png``
-(each figure only when its inputs exist).
+``trajectory_topdown.png``, ``vertical_error.png``, ``chunk_errors.png``, ``map_topdown.png``,
+``map_perspective.png`` (the map in the map frame from above and behind the cameras, the part
+above them cut away, with the estimated path; ``g3t_ros.eval.perspective``) (each figure only when
+its inputs exist).
 """
 from __future__ import annotations
 
@@ -25,11 +27,14 @@ import pathlib
 
 import numpy as np
 
+from g3t_ros.eval import perspective
+
 FIGURES = {
     "trajectory": "trajectory_topdown.png",
     "vertical": "vertical_error.png",
     "chunks": "chunk_errors.png",
     "map": "map_topdown.png",
+    "perspective": "map_perspective.png",
 }
 
 
@@ -91,37 +96,56 @@ def _horizontal(vertical_axis: int) -> list[int]:
     return [(vertical_axis + 1) % 3, (vertical_axis + 2) % 3]
 
 
+def point_colours(xyz: np.ndarray, rgb: np.ndarray | None, vertical_axis: int) -> np.ndarray:
+    """(M, 3) float colours in [0, 1]: the points' own, or viridis by height without colours."""
+    if rgb is not None:
+        return rgb.astype(np.float64) / 255.0
+    import matplotlib
+
+    height = xyz[:, vertical_axis]
+    span = max(float(np.ptp(height)), 1e-9)
+    return matplotlib.colormaps["viridis"]((height - height.min()) / span)[:, :3]
+
+
 def render_topdown(xyz: np.ndarray, rgb: np.ndarray | None, vertical_axis: int, max_pixels: int = 1600):
     """Rasterise a cloud seen from above: per pixel the colour of the highest point.
 
-    The pixel is the cloud's point spacing (median 3-D nearest-neighbour distance of a sample of
-    points, i.e. the voxel size of a voxelised map), so surfaces render without holes; at most
-    ``max_pixels`` on a side.  Returns (image (h, w, 4) RGBA, transparent where empty; extent).
+    The pixel is the cloud's point spacing (``perspective.point_spacing``), so surfaces render
+    without holes; at most ``max_pixels`` on a side.  Returns (image (h, w, 4) RGBA, transparent where
+    empty; extent).
     """
-    from scipy.spatial import cKDTree
-
     a, b = _horizontal(vertical_axis)
     lo, hi = xyz[:, [a, b]].min(axis=0), xyz[:, [a, b]].max(axis=0)
-    sample = xyz[np.random.default_rng(0).choice(len(xyz), min(len(xyz), 5_000), replace=False)]
-    spacing = float(np.median(cKDTree(xyz).query(sample, k=2)[0][:, 1])) if len(xyz) > 1 else 0.0
-    cell = max(float((hi - lo).max()) / max_pixels, spacing, 1e-6)
+    cell = max(float((hi - lo).max()) / max_pixels, perspective.point_spacing(xyz), 1e-6)
     pixels = int(np.ceil(float((hi - lo).max()) / cell)) + 1
     cols = np.minimum(((xyz[:, a] - lo[0]) / cell).astype(np.int64), pixels - 1)
     rows = np.minimum(((xyz[:, b] - lo[1]) / cell).astype(np.int64), pixels - 1)
     w, h = int(cols.max()) + 1, int(rows.max()) + 1
     image = np.zeros((h, w, 4))
     order = np.argsort(xyz[:, vertical_axis], kind="stable")  # later (higher) points overwrite
-    if rgb is None:
-        height = xyz[:, vertical_axis]
-        span = max(float(np.ptp(height)), 1e-9)
-        import matplotlib
-
-        colour = matplotlib.colormaps["viridis"]((height - height.min()) / span)[:, :3]
-    else:
-        colour = rgb.astype(np.float64) / 255.0
+    colour = point_colours(xyz, rgb, vertical_axis)
     image[rows[order], cols[order], :3] = colour[order]
     image[rows[order], cols[order], 3] = 1.0
     return image, (lo[0], lo[0] + w * cell, lo[1], lo[1] + h * cell)
+
+
+def render_perspective(xyz_map: np.ndarray, rgb: np.ndarray | None, T_map_cam: np.ndarray,
+                       size_wh: tuple[int, int] = (1200, 900), fov_y_deg: float = 60.0):
+    """The map (z-up map frame, (M, 3)) in the dollhouse view of ``g3t_ros.eval.perspective``:
+    returns (image (H, W, 3) uint8, the camera centres' pixels (N, 2) (NaN behind the view),
+    the cut height or None)."""
+    fov = np.radians(fov_y_deg)
+    cut = perspective.cut_height(xyz_map[:, 2], T_map_cam[:, 2, 3])
+    keep = xyz_map[:, 2] <= cut if cut is not None else np.ones(len(xyz_map), bool)
+    eye, target = perspective.framing_view(xyz_map[keep], T_map_cam, fov)
+    T_map_view = perspective.look_at(eye, target)
+    colour = 255.0 * point_colours(xyz_map, rgb, 2)[keep]
+    image = perspective.splat(xyz_map[keep], colour, T_map_view, fov, size_wh,
+                               2.0 * perspective.point_spacing(xyz_map[keep]))
+    focal = size_wh[1] / 2.0 / np.tan(fov / 2.0)
+    uv, depth = perspective.project(T_map_cam[:, :3, 3], T_map_view, focal, size_wh)
+    uv[depth <= 0] = np.nan
+    return image, uv, cut
 
 
 def _plot_trajectory(path, comparison, est_positions, vertical_axis, axis_names):
@@ -225,6 +249,25 @@ def _plot_map(path, xyz, rgb, vertical_axis, axis_names, comparison, est_positio
     plt.close(fig)
 
 
+def _plot_perspective(path, xyz_map, rgb, T_map_cam):
+    import matplotlib.pyplot as plt
+
+    image, uv, cut = render_perspective(xyz_map, rgb, T_map_cam)
+    fig, ax = plt.subplots(figsize=(10, 7.5), dpi=120)
+    ax.imshow(image, interpolation="antialiased")
+    ax.plot(uv[:, 0], uv[:, 1], color="red", lw=1.6, label="estimated path")
+    ax.plot(uv[:1, 0], uv[:1, 1], "o", color="red", ms=6, label="start")
+    ax.set_xlim(0, image.shape[1])
+    ax.set_ylim(image.shape[0], 0)
+    ax.set_axis_off()
+    above = f", points above z = {cut:.2f} m cut away" if cut is not None else ""
+    ax.set_title(f"Map in perspective ({len(xyz_map):,} points, map frame{above})")
+    ax.legend(loc="lower right", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def _markdown(run_dir, summary, rows, run_metrics, figures, notes) -> str:
     lines = [f"# g3t report: `{run_dir}`", ""]
     if summary is not None:
@@ -316,6 +359,7 @@ def write_report(run_dir, out_dir=None, align="sim3", vertical_axis="z", max_dif
         if xyz.shape[0] == 0:
             notes.append("map.ply holds no points")
         else:
+            xyz_map = xyz
             if comparison is not None:
                 xyz = xyz @ comparison.S_gt_est[:3, :3].T + comparison.S_gt_est[:3, 3]
                 if (run_dir / "gt_cloud.ply").is_file():
@@ -324,10 +368,12 @@ def write_report(run_dir, out_dir=None, align="sim3", vertical_axis="z", max_dif
                     summary.update(cloud_metrics(xyz, read_ply(run_dir / "gt_cloud.ply")[0], voxel=voxel))
             if xyz.shape[0] > max_map_points:
                 keep = np.random.default_rng(0).choice(xyz.shape[0], max_map_points, replace=False)
-                xyz, rgb = xyz[keep], None if rgb is None else rgb[keep]
-                notes.append(f"map render drew a random {max_map_points:,} of its points")
+                xyz, xyz_map, rgb = xyz[keep], xyz_map[keep], None if rgb is None else rgb[keep]
+                notes.append(f"map renders drew a random {max_map_points:,} of its points")
             _plot_map(out_dir / FIGURES["map"], xyz, rgb, v, axis_names, comparison, est_positions)
             figures.append(FIGURES["map"])
+            _plot_perspective(out_dir / FIGURES["perspective"], xyz_map, rgb, est.T_world_cam)
+            figures.append(FIGURES["perspective"])
     if summary is not None:
         (out_dir / "eval.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out_dir / "report.md").write_text(_markdown(run_dir, summary, rows, run_metrics, figures, notes))
