@@ -22,6 +22,7 @@ LAYERS = [
     ("inference", "mapping"),
     ("eval",),
     ("offline", "ros"),
+    ("view",),
     ("bench",),
     ("cli",),
 ]

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "map": ("g3t_ros.cli.map", "run backend + mapper over a TUM folder, bag, image folder or video without ROS"),
     "eval": ("g3t_ros.cli.eval", "evaluate an estimated trajectory against ground truth"),
     "report": ("g3t_ros.cli.report", "write figures and a Markdown summary of a run directory"),
+    "view": ("g3t_ros.cli.view", "the map in 3-D in a web browser: a run folder, or live from the mapper (--live)"),
     "convert-tum": ("g3t_ros.cli.convert_tum", "write a TUM RGB-D folder as a bag in the official TUM layout"),
     "convert-bag": ("g3t_ros.cli.convert_bag", "decompress a bz2 ROS 1 bag once, on all cores (plain/lz4 or ROS 2)"),
     "params": ("g3t_ros.cli.params", "print both nodes' parameters with defaults and descriptions (config/g3t.yaml)"),
