@@ -18,6 +18,7 @@ BENCHMARKS = {
     "replay": "end-to-end replay real-time factor and chunk transport over DDS",
     "soak": "2,000-keyframe soak of pipeline + mapper: resident memory, map size, queues",
     "synth": "synthetic scene rendering speed at 640x480",
+    "view": "g3t view --live: server-side cost and bytes of a map update, 100 k and 1 M points",
 }
 
 
