@@ -68,3 +68,20 @@ def test_the_live_node_subscribes_relative_names_that_a_namespace_moves(ros_doma
         rclpy.shutdown(context=context)
         stop_server(server)
 
+
+@pytest.mark.ros
+def test_the_live_viewer_beside_a_replay_starts_and_stops_or_says_why_not(ros_domain_id, tmp_path):
+    from g3t_ros.cli.view import LiveViewer
+    from g3t_ros.view.server import ServerError
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        with pytest.raises(ServerError, match="did not start: g3t view: error: cannot serve"):
+            LiveViewer(taken.getsockname()[1], tmp_path / "taken.log")
+        viewer = LiveViewer(0, tmp_path / "view.log")
+    try:
+        assert viewer.url.startswith("http://127.0.0.1:")
+    finally:
+        viewer.stop()
+    assert viewer.proc.returncode == 0

@@ -33,20 +33,42 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--groundtruth", type=pathlib.Path, help="TUM-format ground truth (default: the bag's /tf)")
     parser.add_argument("--timeout", type=float, default=1800.0,
                         help="give up after this many seconds (default 1800)")
+    parser.add_argument("--view", action="store_true",
+                        help="watch the map grow in a web browser (g3t view --live beside the nodes; it stays up "
+                             "after the replay until Ctrl-C)")
+    parser.add_argument("--view-port", type=int, default=8080, help="port of --view's page (default 8080)")
     add_setting_flags(parser, INFERENCE_FLAGS, "inference_node parameters (camera: default a camera.yaml beside the "
                                                "bag, or the preset the bag's name names, e.g. freiburg1)")
     add_setting_flags(parser, MAPPER_FLAGS, "mapper_node parameters")
 
 
 def run(args: argparse.Namespace) -> int:
+    viewers = []
+
+    def start_viewer(logs: pathlib.Path) -> None:
+        from g3t_ros.cli.view import LiveViewer
+
+        viewers.append(LiveViewer(args.view_port, logs / "g3t_view.log"))
+        print(f"watch the map grow at {viewers[0].url}", flush=True)
+
     try:
         result = replay(args.bag, args.out, inference_params=given(args, INFERENCE_FLAGS),
                         mapper_params=given(args, MAPPER_FLAGS), params_file=args.params_file, rate=args.rate,
-                        groundtruth=args.groundtruth, timeout_s=args.timeout)
+                        groundtruth=args.groundtruth, timeout_s=args.timeout,
+                        on_started=start_viewer if args.view else None)
     except (InputError, ReplayError, ValueError, TimeoutError, OSError) as exc:  # ValueError: ParameterError
         print(f"g3t replay: error: {exc}", file=sys.stderr)
+        for viewer in viewers:
+            viewer.stop()
         return 2
     print_summary(result)
+    for viewer in viewers:
+        print(f"the final map stays at {viewer.url} (Ctrl-C to stop)", flush=True)
+        try:
+            viewer.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        viewer.stop()
     return 0
 
 

@@ -8,13 +8,18 @@ a port in use) is one ``error:`` line and exit code 2.
 from __future__ import annotations
 
 import argparse
+import os
 import pathlib
+import re
+import signal
+import subprocess
 import sys
 import time
 
 from g3t_ros.eval.align import ALIGN_MODES
 
 DEFAULT_PORT = 8080
+LIVE_URL_LINE = re.compile(r"g3t view: live at (http://\S+) ")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -109,3 +114,34 @@ def _spin_live(scene, ros_args: list[str], announce) -> int:
 
     return spin_node(make_node, ["g3t_view", "--ros-args", *ros_args] if ros_args else ["g3t_view"])
 
+
+class LiveViewer:
+    """``g3t view --live --port PORT`` in its own process (output in ``log_path``), as ``g3t
+    replay --view`` runs it beside the nodes; ``url`` once it serves (ServerError with its last
+    line when it does not start within ``timeout_s``)."""
+
+    def __init__(self, port: int, log_path: pathlib.Path, timeout_s: float = 60.0):
+        from g3t_ros.view.server import ServerError
+
+        self._log = open(log_path, "w")
+        self.proc = subprocess.Popen([sys.executable, "-m", "g3t_ros.cli", "view", "--live", "--port", str(port)],
+                                     stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        deadline = time.monotonic() + timeout_s
+        while (found := LIVE_URL_LINE.search(log_path.read_text())) is None:
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                lines = log_path.read_text().strip().splitlines() or ["no output"]
+                raise ServerError(f"g3t view --live did not start: {lines[-1]}")
+            time.sleep(0.1)
+        self.url = found.group(1)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()

@@ -176,13 +176,14 @@ REPLAY_INFERENCE_PARAMS = {"use_sim_time": True, "input_qos": "lossless", "pairi
 
 def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dict | None = None,
            params_file: str | pathlib.Path | None = None, rate: float = 0.0, groundtruth=None,
-           timeout_s: float = 1800.0, log=print) -> dict:
+           timeout_s: float = 1800.0, log=print, on_started=None) -> dict:
     """Run the whole replay (see the module docstring); returns the metrics dict also written to
     ``out/metrics.json``.  ``inference_params`` / ``mapper_params``: node parameters by name
     (g3t_ros.ros.params), over those of ``params_file`` and the defaults; without ``camera`` or
     ``intrinsics`` the camera comes from the bag (a camera.yaml beside it, the preset its name
-    names, else its camera_info's K).  Raises InputError for a bad bag, ParameterError for bad
-    parameters, ReplayError when a node fails."""
+    names, else its camera_info's K).  ``on_started(logs_dir)`` is called once the node
+    processes run, before the bag plays (``g3t replay --view`` starts its viewer there).  Raises
+    InputError for a bad bag, ParameterError for bad parameters, ReplayError when a node fails."""
     import rclpy
 
     from g3t_ros.io.bag_layout import TUM_TOPICS
@@ -232,6 +233,8 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
     spinner = BackgroundSpinner(node)
     recorder = None
     try:
+        if on_started is not None:
+            on_started(out / "logs")
         received = {TUM_REMAPS["image"]: "images_received", TUM_REMAPS["depth"]: "depth_received",
                     TUM_REMAPS["imu"]: "imu_received"}
         player = BagPlayer(node, bag, rate=rate, image_topic=TUM_TOPICS.rgb, received_keys=received)
