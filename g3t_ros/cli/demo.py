@@ -1,9 +1,9 @@
 """``g3t demo [--out demo_out] [--frames N]``: renders the built-in synthetic room (``g3t synth``:
 a TUM folder plus a TUM-layout ROS 1 bag with exact ground truth, one loop of the camera path),
 replays the bag through inference_node and mapper_node over DDS with the rgbd backend
-(``g3t replay``), and prints the accuracy.  Outputs in OUT: map.ply, trajectory.txt,
-groundtruth.txt, report.md + figures, recording/ (MCAP of every /g3t topic), metrics.json,
-logs/, and the input sequence in sequence/.
+(``g3t replay``), and prints the accuracy and the ``g3t view`` command that shows the map in 3-D.
+Outputs in OUT: map.ply, trajectory.txt, groundtruth.txt, report.md + figures, recording/ (MCAP
+of every /g3t topic), metrics.json, logs/, and the input sequence in sequence/.
 """
 from __future__ import annotations
 
@@ -54,4 +54,7 @@ def run(args: argparse.Namespace) -> int:
     print()
     print_summary(metrics)
     print(f"demo finished in {time.monotonic() - started:.0f} s")
+    g3t = sys.argv[0] if pathlib.Path(sys.argv[0]).name == "g3t" else "g3t"
+    print(f"look at the map in 3-D: {g3t} view {out}  (then open the URL it prints; "
+          f"{out / 'map_perspective.png'} is a picture of it)")
     return 0
