@@ -22,11 +22,14 @@ import time
 
 import numpy as np
 
+from g3t_ros.view.tiles import MAX_POINTS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=int, nargs="+", default=[100_000, 1_000_000],
                         help="map sizes (default 100000 1000000)")
-    parser.add_argument("--max-points", type=int, default=500_000, help="the viewer's point cap (default 5e5)")
+    parser.add_argument("--max-points", type=int, default=MAX_POINTS,
+                        help=f"the viewer's point cap (default {MAX_POINTS})")
     parser.add_argument("--repeats", type=int, default=3)
 
 

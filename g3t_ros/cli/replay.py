@@ -7,6 +7,7 @@ import sys
 
 from g3t_ros.backends.choice import BackendChoice
 from g3t_ros.cli.options import add_params_file, add_setting_flags, given
+from g3t_ros.cli.view import DEFAULT_PORT, LiveViewer
 from g3t_ros.inference.pipeline import PipelineConfig
 from g3t_ros.io.errors import InputError
 from g3t_ros.mapping.config import MapperConfig
@@ -36,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", action="store_true",
                         help="watch the map grow in a web browser (g3t view --live beside the nodes; it stays up "
                              "after the replay until Ctrl-C)")
-    parser.add_argument("--view-port", type=int, default=8080, help="port of --view's page (default 8080)")
+    parser.add_argument("--view-port", type=int, default=DEFAULT_PORT,
+                        help=f"port of --view's page (default {DEFAULT_PORT})")
     add_setting_flags(parser, INFERENCE_FLAGS, "inference_node parameters (camera: default a camera.yaml beside the "
                                                "bag, or the preset the bag's name names, e.g. freiburg1)")
     add_setting_flags(parser, MAPPER_FLAGS, "mapper_node parameters")
@@ -46,8 +48,6 @@ def run(args: argparse.Namespace) -> int:
     viewers = []
 
     def start_viewer(logs: pathlib.Path) -> None:
-        from g3t_ros.cli.view import LiveViewer
-
         viewers.append(LiveViewer(args.view_port, logs / "g3t_view.log"))
         print(f"watch the map grow at {viewers[0].url}", flush=True)
 

@@ -17,6 +17,8 @@ import sys
 import time
 
 from g3t_ros.eval.align import ALIGN_MODES
+from g3t_ros.view.server import ALL_INTERFACES, LOCAL_HOST
+from g3t_ros.view.tiles import MAX_POINTS, TILE_M
 
 DEFAULT_PORT = 8080
 LIVE_URL_LINE = re.compile(r"g3t view: live at (http://\S+) ")
@@ -27,18 +29,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run folder (map.ply, trajectory.txt, optional groundtruth.txt and map.yaml)")
     parser.add_argument("--live", action="store_true",
                         help="show the running mapper's g3t/map, g3t/path and g3t/pose instead of a run folder")
-    parser.add_argument("--host", default="127.0.0.1",
-                        help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: every machine "
-                             "that can reach this one)")
+    parser.add_argument("--host", default=LOCAL_HOST,
+                        help=f"address to serve on (default {LOCAL_HOST}: this machine only; {ALL_INTERFACES}: every "
+                             "machine that can reach this one)")
     parser.add_argument("--port", type=int, default=DEFAULT_PORT,
                         help=f"port to serve on (default {DEFAULT_PORT}; 0: any free one)")
-    parser.add_argument("--max-points", type=int, default=500_000,
-                        help="most map points sent to the browser: every k-th point of larger maps (default 5e5)")
+    parser.add_argument("--max-points", type=int, default=MAX_POINTS,
+                        help=f"most map points sent to the browser: every k-th point of larger maps (default "
+                             f"{MAX_POINTS})")
     parser.add_argument("--point-size", type=float, default=None, metavar="M",
                         help="initial point size in metres (default: 1.5 x the shown points' spacing)")
-    parser.add_argument("--tile", type=float, default=2.0, metavar="M",
-                        help="edge of the map's tiles, metres: a map update sends only the tiles that changed "
-                             "(default 2)")
+    parser.add_argument("--tile", type=float, default=TILE_M, metavar="M",
+                        help=f"edge of the map's tiles, metres: a map update sends only the tiles that changed "
+                             f"(default {TILE_M:g})")
     parser.add_argument("--align", choices=ALIGN_MODES, default="sim3",
                         help="how the ground truth is brought into the map frame (default sim3, as g3t eval)")
     parser.add_argument("--ros-args", nargs=argparse.REMAINDER, default=[], dest="ros_args",
@@ -53,7 +56,7 @@ def _error(text: str) -> int:
 def run(args: argparse.Namespace) -> int:
     from g3t_ros.io.errors import InputError
     from g3t_ros.view.run_folder import load_run
-    from g3t_ros.view.server import ALL_INTERFACES, start_server, stop_server, url
+    from g3t_ros.view.server import start_server, stop_server, url
 
     if args.live == (args.run_dir is not None):
         return _error("give a RUN_DIR or --live (one of them)")

@@ -34,7 +34,7 @@ from g3t_ros.eval.metrics import T_world_grav
 from g3t_ros.geometry import rotation_error_deg
 from g3t_ros.geometry.rotations import quat_xyzw_from_R
 from g3t_ros.io.nav2_map import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
-from g3t_ros.view.tiles import TiledCloud, TileUpdate, decimation_step
+from g3t_ros.view.tiles import MAX_POINTS, TILE_M, TiledCloud, TileUpdate, decimation_step
 
 LAYER_LABELS = {"map": "map", "trajectory": "trajectory", "gravity": "gravity frames",
                 "ground_truth": "ground truth", "grid": "occupancy grid", "pose": "newest pose"}
@@ -58,7 +58,7 @@ def segments(positions: np.ndarray) -> np.ndarray:
 
 
 def spaced_out(T_map_cam: np.ndarray, min_distance_m: float, min_angle_deg: float = 15.0,
-               at_most: int = 200) -> np.ndarray:
+               at_most: int = MAX_FRUSTUMS) -> np.ndarray:
     """Indices of the cameras (N, 4, 4) to draw: the first, then each one at least
     ``min_distance_m`` or ``min_angle_deg`` away from the last one drawn, and the newest; evenly
     thinned to ``at_most``."""
@@ -94,7 +94,7 @@ class ViewScene:
     point cap and tile size (``tiles.TiledCloud``); ``point_size_m`` None: 1.5 x the shown
     points' spacing."""
 
-    def __init__(self, server, max_points: int = 500_000, tile_m: float = 2.0, point_size_m: float | None = None):
+    def __init__(self, server, max_points: int = MAX_POINTS, tile_m: float = TILE_M, point_size_m: float | None = None):
         self.server = server
         self._lock = threading.RLock()
         self._tiles = TiledCloud(max_points, tile_m)
@@ -150,11 +150,13 @@ class ViewScene:
         self._point_size.on_update(lambda _: self._resize_points())
         self._cut.on_update(self._on_cut)
 
-    def _update_cut_range(self) -> None:
-        """Slider range = the map's z range; while the user has not moved it, the dollhouse cut."""
+    def _update_cut_range(self) -> bool:
+        """Slider range = the map's z range; while the user has not moved it, the dollhouse cut.
+        Whether the cut moved."""
         xyz = self._map[0]
         if self._cut is None or not len(xyz):
-            return
+            return False
+        before = self._cut.value
         low, high = math.floor(float(xyz[:, 2].min()) * 100) / 100, math.ceil(float(xyz[:, 2].max()) * 100) / 100
         self._cut.min, self._cut.max = low, max(high, low + 0.01)
         if not self._cut_by_user:
@@ -162,6 +164,7 @@ class ViewScene:
             self._cut.value = round(cut, 2) if cut is not None else self._cut.max
         else:
             self._cut.value = float(np.clip(self._cut.value, self._cut.min, self._cut.max))
+        return self._cut.value != before
 
     def _on_cut(self, event) -> None:
         if event.client is None:  # set by this class, which sends the map itself
@@ -201,7 +204,7 @@ class ViewScene:
                 self.server.scene.add_line_segments("/trajectory/path", segments(T[:, :3, 3]), ESTIMATE_RGB,
                                                     thickness=2.0, thickness_units="screen")
             self._rescale()
-            picked = spaced_out(T, self._scale, at_most=MAX_FRUSTUMS)
+            picked = spaced_out(T, self._scale)
             for i in range(len(picked), self._frustums):
                 self.server.scene.remove_by_name(f"/trajectory/camera_{i}")
             for i, k in enumerate(picked):
@@ -211,8 +214,7 @@ class ViewScene:
             self._frustums = len(picked)
             self._axes("/gravity/frames", T_world_grav(T[picked]))
             self._note("trajectory", f"**trajectory** {len(T)} keyframes ({len(picked)} cameras drawn)")
-            if self._map is not None and not self._cut_by_user:
-                self._update_cut_range()
+            if self._map is not None and self._update_cut_range():  # the cameras moved the cut
                 self._send_map()
             self._frame()
 
@@ -229,7 +231,7 @@ class ViewScene:
             if len(T) > 1:
                 self.server.scene.add_line_segments("/ground_truth/path", segments(T[:, :3, 3]), GROUND_TRUTH_RGB,
                                                     thickness=2.0, thickness_units="screen")
-            self._axes("/ground_truth/gravity", T_world_grav(T[spaced_out(T, self._scale, at_most=MAX_FRUSTUMS)]))
+            self._axes("/ground_truth/gravity", T_world_grav(T[spaced_out(T, self._scale)]))
             self._note("ground_truth", f"**ground truth** {label}")
 
     def show_grid(self, grid: OccupancyGrid) -> None:

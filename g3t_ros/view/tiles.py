@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 TileKey = tuple[int, int, int]
+MAX_POINTS, TILE_M, TOLERANCE_M = 500_000, 2.0, 0.002  # the defaults of g3t view
 BYTES_PER_POINT = 3 * 2 + 3  # float16 x, y, z + uint8 r, g, b
 
 
@@ -87,7 +88,7 @@ class TiledCloud:
     docstring).  ``keep`` (optional, (M,) bool) leaves points out after the decimation (the
     viewer's height cut) without changing which points the decimation picks."""
 
-    def __init__(self, max_points: int, tile_m: float = 2.0, tolerance_m: float = 0.002):
+    def __init__(self, max_points: int = MAX_POINTS, tile_m: float = TILE_M, tolerance_m: float = TOLERANCE_M):
         if max_points < 1 or tile_m <= 0 or tolerance_m < 0:
             raise ValueError(f"need max_points >= 1, tile_m > 0, tolerance_m >= 0; got {max_points}, {tile_m}, "
                              f"{tolerance_m}")
