@@ -38,7 +38,7 @@ def test_a_port_in_use_and_contradicting_flags(tmp_path, capsys):
         taken.listen()
         port = taken.getsockname()[1]
         assert main(["view", str(tmp_path), "--port", str(port)]) == 2
-        assert f"cannot serve on 127.0.0.1:{port}" in one_error_line(capsys)
+        assert f"cannot serve on 127.0.0.1:{port}: the port is in use" in one_error_line(capsys)
     assert main(["view"]) == 2
     assert "RUN_DIR or --live" in one_error_line(capsys)
     assert main(["view", str(tmp_path), "--live"]) == 2

@@ -6,6 +6,7 @@ viser moves on to the next free port when its port is taken; here a taken port i
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import socket
 
@@ -24,7 +25,8 @@ def check_free(host: str, port: int) -> None:
             probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             probe.bind((host, port))
     except OSError as exc:
-        raise ServerError(f"cannot serve on {host}:{port}: {exc.strerror or exc} (choose another --port)") from None
+        why = "the port is in use (choose another --port)" if exc.errno == errno.EADDRINUSE else exc.strerror or exc
+        raise ServerError(f"cannot serve on {host}:{port}: {why}") from None
 
 
 def start_server(host: str, port: int, label: str):
