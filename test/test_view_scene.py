@@ -127,6 +127,23 @@ def test_cameras_gravity_frames_and_grid(viser_server, monkeypatch):
     assert image["arg1"][0, 0, 3] > 0 and image["arg1"][0, 0, :3].max() < 100  # occupied: dark, opaque
 
 
+def test_a_mapper_reset_empties_the_scene(viser_server, monkeypatch):
+    from g3t_ros.view.scene import ViewScene
+
+    removed = recording(monkeypatch, viser_server.scene, "remove_by_name")
+    scene = ViewScene(viser_server, tile_m=1.0)
+    T = np.tile(np.eye(4), (4, 1, 1))
+    T[:, 0, 3] = np.arange(4)
+    scene.show_trajectory(T)
+    scene.show_pose(T[-1])
+    first = scene.show_map(*room(5000))
+    update = scene.show_map(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
+    scene.show_trajectory(np.zeros((0, 4, 4)))
+    assert sorted(update.removed) == sorted(first.changed) and update.points_in == 0
+    assert {"/trajectory/path", "/gravity/frames", "/pose/camera", "/trajectory/camera_0"} <= {
+        call["arg0"] for call in removed}
+
+
 def _matrix(wxyz):
     from scipy.spatial.transform import Rotation
 

@@ -200,9 +200,9 @@ class ViewScene:
             T = self._T_map_cam = np.asarray(T_map_cam, dtype=np.float64).reshape(-1, 4, 4)
             self._root("trajectory")
             self._root("gravity")
-            if len(T) > 1:
-                self.server.scene.add_line_segments("/trajectory/path", segments(T[:, :3, 3]), ESTIMATE_RGB,
-                                                    thickness=2.0, thickness_units="screen")
+            self._path("/trajectory/path", T, ESTIMATE_RGB)
+            if not len(T):  # the mapper was reset
+                self.server.scene.remove_by_name("/pose/camera")
             self._rescale()
             picked = spaced_out(T, self._scale)
             for i in range(len(picked), self._frustums):
@@ -218,19 +218,27 @@ class ViewScene:
                 self._send_map()
             self._frame()
 
+    def _path(self, name: str, T: np.ndarray, rgb: tuple[int, int, int]) -> None:
+        """Node ``name``: the line through the camera centres of T (N, 4, 4); none for N < 2."""
+        if len(T) < 2:
+            self.server.scene.remove_by_name(name)
+            return
+        self.server.scene.add_line_segments(name, segments(T[:, :3, 3]), rgb, thickness=2.0, thickness_units="screen")
+
     def _axes(self, name: str, T: np.ndarray) -> None:
-        if len(T):
-            self.server.scene.add_batched_axes(name, wxyz(T[:, :3, :3]), T[:, :3, 3],
-                                               axes_length=0.6 * self._scale, axes_radius=0.03 * self._scale)
+        """Node ``name``: the axes of the frames T (N, 4, 4) (x red, y green, z blue); none for N = 0."""
+        if not len(T):
+            self.server.scene.remove_by_name(name)
+            return
+        self.server.scene.add_batched_axes(name, wxyz(T[:, :3, :3]), T[:, :3, 3],
+                                           axes_length=0.6 * self._scale, axes_radius=0.03 * self._scale)
 
     def show_ground_truth(self, T_map_gtcam: np.ndarray, label: str) -> None:
         """Ground-truth camera poses (N, 4, 4) already in the map frame; ``label`` says how."""
         with self._lock:
             T = np.asarray(T_map_gtcam, dtype=np.float64).reshape(-1, 4, 4)
             self._root("ground_truth")
-            if len(T) > 1:
-                self.server.scene.add_line_segments("/ground_truth/path", segments(T[:, :3, 3]), GROUND_TRUTH_RGB,
-                                                    thickness=2.0, thickness_units="screen")
+            self._path("/ground_truth/path", T, GROUND_TRUTH_RGB)
             self._axes("/ground_truth/gravity", T_world_grav(T[spaced_out(T, self._scale)]))
             self._note("ground_truth", f"**ground truth** {label}")
 
