@@ -12,8 +12,8 @@ socket; ``bytes`` are the point payload the changed tiles put on the wire, 9 byt
 * ``moved``: every point moved by 1 cm (an optimisation that moves the whole map);
 * ``same``: the same map again (nothing sent).
 
-Each update: ``*_ms`` (median of ``--repeats``, decode excluded) and ``*_bytes``; ``shown``:
-the points sent at most (``--max-points`` cap); ``tiles``.
+Each update: ``*_ms`` (median of ``--repeats``, decode excluded), ``*_bytes`` and
+``*_tiles_sent``; ``shown``: the points drawn (at most the ``--max-points`` cap).
 """
 from __future__ import annotations
 
