@@ -271,3 +271,72 @@ def test_empty_mapper_saves_and_loads(tmp_path):
     from g3t_ros.mapping.persistence import MapperStateError
     with pytest.raises(MapperStateError):
         Mapper.load(tmp_path / "missing")
+
+
+def _snapshot(mapper: Mapper) -> dict:
+    traj = mapper.trajectory()
+    xyz, rgb = mapper.map_cloud()
+    stats = {k: v for k, v in mapper.stats.items() if k not in ("chunks_seen", "solve_failures")}
+    return {"stamps": traj.stamps_ns, "T": traj.T_world_cam, "xyz": xyz, "rgb": rgb, "stats": stats,
+            "anchors": sorted(mapper.graph.anchors), "edges": [(e.i, e.j, e.kind) for e in mapper.graph.edges],
+            "store": sorted(mapper.store.chunks)}
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert a["stats"] == b["stats"] and a["anchors"] == b["anchors"] and a["edges"] == b["edges"]
+    assert a["store"] == b["store"]
+    np.testing.assert_array_equal(a["stamps"], b["stamps"])
+    np.testing.assert_allclose(a["T"], b["T"], atol=1e-9)  # the same estimate, re-solved by a fresh iSAM2
+    np.testing.assert_allclose(a["xyz"], b["xyz"], atol=1e-5)
+    np.testing.assert_array_equal(a["rgb"], b["rgb"])
+
+
+@pytest.mark.parametrize("failing", ["batch", "isam2-then-batch"])
+def test_a_failed_solve_leaves_the_mapper_as_it_was_and_reports_the_chunk(loop_scene, monkeypatch, failing):
+    """A loop chunk whose batch solve fails (or an iSAM2 update failing, then its batch fallback):
+    not accepted, the reason reported and counted, the mapper exactly as before the chunk, and it
+    maps the next chunks as if the failed one had never come."""
+    from g3t_ros.mapping.pose_graph import PoseGraph
+
+    chunks = loop_scene.chunks(PERTURB, seed=4)
+    n = len(loop_scene.stamps)
+    loop = loop_scene.loop_chunk(100, np.arange(0, 3), np.arange(n - 3, n), noise=0.002)
+    # the loop chunk goes to the batch solve; the last sequential chunk to iSAM2, then its batch fallback
+    base, rest = (chunks, [loop]) if failing == "batch" else (chunks[:-1], [chunks[-1], loop])
+    mapper, _ = _run(base, fix_scale="false")
+    before = _snapshot(mapper)
+    bad = rest[0]
+
+    def broken(solve):
+        def solve_unless_the_bad_chunk_is_in(graph):  # the graph without it solves as before
+            if bad.chunk_id in graph:
+                raise RuntimeError("Indeterminant linear system detected (injected)")
+            return solve(graph)
+        return solve_unless_the_bad_chunk_is_in
+
+    for solve in ("optimize",) if failing == "batch" else ("update", "optimize"):
+        monkeypatch.setattr(PoseGraph, solve, broken(getattr(PoseGraph, solve)))
+    report = mapper.add_chunk(bad)
+    assert not report.accepted and report.edges == [] and not report.new_segment
+    assert report.rejected[-1][0] == -1 and "solve failed" in report.rejected[-1][1]
+    assert mapper.stats["solve_failures"] == 1
+    monkeypatch.undo()
+    _assert_same(_snapshot(mapper), before)
+
+    # the failed chunk never happened: the rest maps exactly as in a mapper that never saw it
+    reference, _ = _run(base, fix_scale="false")
+    for mapped in (mapper, reference):
+        assert all(mapped.add_chunk(c).accepted for c in rest)
+    _assert_same(_snapshot(mapper), _snapshot(reference))
+
+
+def test_a_failed_first_solve_leaves_an_empty_mapper(scene, monkeypatch):
+    from g3t_ros.mapping.pose_graph import PoseGraph
+
+    mapper = Mapper(MapperConfig(**CFG))
+    monkeypatch.setattr(PoseGraph, "update", lambda graph: (_ for _ in ()).throw(RuntimeError("injected")))
+    monkeypatch.setattr(PoseGraph, "optimize", lambda graph: (_ for _ in ()).throw(RuntimeError("injected")))
+    report = mapper.add_chunk(scene.chunks()[0])
+    assert not report.accepted and mapper.graph is None and not mapper.store.chunks
+    monkeypatch.undo()
+    assert mapper.add_chunk(scene.chunks()[0]).accepted and mapper.stats["chunks"] == 1

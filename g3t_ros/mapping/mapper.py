@@ -17,7 +17,11 @@ Defined behaviour for bad input (never an exception out of ``add_chunk``):
   connects it to an older segment, that prior is dropped (one anchor per connected segment);
 * loop chunk with fewer than two accepted alignments (e.g. its chunks are gone after a
   ``reset()``): not accepted, counted in ``stats["loops_rejected"]``;
-* out-of-order chunks: handled like any other (ids are only keys).
+* out-of-order chunks: handled like any other (ids are only keys);
+* a pose-graph solve that fails (GTSAM or the batch solver raising): not accepted, the reason
+  reported and counted (``stats["solve_failures"]``); the mapper is left exactly as before the
+  chunk (the graph is rebuilt without it from the last successful estimate; the store, map and
+  segments never took it).
 """
 from __future__ import annotations
 
@@ -82,7 +86,7 @@ class Mapper:
         self._parent: dict[int, int] = {}
         self._counts = {"chunks_seen": 0, "duplicates": 0, "invalid": 0, "loops_accepted": 0,
                         "loops_rejected": 0, "alignments_rejected": 0, "frame_mismatch": 0,
-                        "isam2_updates": 0, "batch_solves": 0}
+                        "isam2_updates": 0, "batch_solves": 0, "solve_failures": 0}
 
     @property
     def group(self) -> str | None:
@@ -119,11 +123,14 @@ class Mapper:
         else:
             group = "simy3" if cfg.mode == "ga" else "sim3"
         fix_scale = bool(pred.metric) if cfg.fixed_scale is None else cfg.fixed_scale
-        self.graph = PoseGraph(group, fix_scale=fix_scale, relinearize_threshold=cfg.relinearize_threshold,
-                               batch_max_iterations=cfg.batch_max_iterations)
+        self.graph = PoseGraph(group, fix_scale=fix_scale, **self._graph_params())
         self.chunk_frame = pred.frame
         R_grav_world = np.eye(3) if pred.frame == "gravity" else np.asarray(pred.R_grav_cam[0], dtype=np.float64)
         self._T_map_world = T_map_world(R_grav_world, np.asarray(pred.T_chunk_cam[0])[:3, 3])
+
+    def _graph_params(self) -> dict:
+        return {"relinearize_threshold": self.config.relinearize_threshold,
+                "batch_max_iterations": self.config.batch_max_iterations}
 
     def add_chunk(self, pred: ChunkPrediction) -> ChunkReport:
         """Align, insert and solve one chunk; see the module docstring for every outcome."""
@@ -153,7 +160,8 @@ class Mapper:
             self._counts["loops_rejected"] += 1
             report.rejected.append((-1, "loop chunk shares frames with no stored chunk"))
             return report
-        if self.graph is None:
+        first = self.graph is None
+        if first:
             self._start_graph(pred)
         chunk = StoredChunk.from_prediction(pred, self.config.align_stride)
         accepted = self._align_to_store(chunk, report)
@@ -162,7 +170,17 @@ class Mapper:
             report.rejected.append((-1, f"loop chunk needs two accepted alignments, got {len(accepted)}"))
             log.info("loop chunk %d rejected: %d accepted alignment(s)", chunk_id, len(accepted))
             return report
-        self._insert(chunk, accepted, report)
+        try:
+            self._insert(chunk, accepted, report)
+        except MappingError as err:  # the graph and segments are as before the chunk (the store never had it)
+            self._counts["solve_failures"] += 1
+            if first:
+                self.graph, self.chunk_frame = None, None
+            report.edges, report.new_segment, report.optimized = [], False, ""
+            report.rejected.append((-1, str(err)))
+            log.error("chunk %d not mapped: %s", chunk_id, err)
+            return report
+        self.store.add(chunk)
         self._add_cloud(pred)
         report.accepted = True
         if is_loop:
@@ -192,6 +210,28 @@ class Mapper:
         return accepted
 
     def _insert(self, chunk: StoredChunk, accepted: list, report: ChunkReport) -> None:
+        """Add the chunk's node and edges and solve; on a failed solve (MappingError) the graph
+        and the segments are restored as they were before the chunk (see ``_roll_back``)."""
+        graph = self.graph
+        before = (dict(graph.anchors), len(graph.edges), dict(self._parent))
+        try:
+            self._insert_into_graph(chunk, accepted, report)
+        except MappingError:
+            self._roll_back(chunk.chunk_id, *before)
+            raise
+
+    def _roll_back(self, chunk_id: int, anchors: dict, n_edges: int, parent: dict) -> None:
+        """The graph without ``chunk_id``'s node and edges and with the anchors it removed, at the
+        estimate of the last successful solve (a failed solve leaves that estimate untouched)."""
+        old = self.graph
+        poses = {cid: old.raw_pose(cid) for cid in old.nodes if cid != chunk_id}
+        self.graph = PoseGraph.from_parts(old.group, old.fix_scale, poses, anchors, old.edges[:n_edges],
+                                          **self._graph_params())
+        if poses:
+            self.graph.update()
+        self._parent = parent
+
+    def _insert_into_graph(self, chunk: StoredChunk, accepted: list, report: ChunkReport) -> None:
         graph, cfg = self.graph, self.config
         cid = chunk.chunk_id
         self._parent[cid] = cid
@@ -215,7 +255,6 @@ class Mapper:
             report.edges.append((old_id, kind))
             any_loop |= kind == "loop"
         self._drop_redundant_anchors()
-        self.store.add(chunk)
         if any_loop and cfg.batch_after_loop:
             self._solve_batch()
             report.optimized = "batch"
@@ -247,7 +286,7 @@ class Mapper:
         with every loop instead of staying bounded by the voxel grid)."""
         try:
             self.graph.optimize()
-        except RuntimeError as err:
+        except (RuntimeError, ValueError) as err:  # GTSAM's indeterminant systems, numpy's LinAlgError
             raise MappingError(f"batch pose-graph solve failed: {err}") from err
         self._counts["batch_solves"] += 1
         self.assembly.merge(self.chunk_poses())

@@ -25,7 +25,7 @@ from g3t_ros.io.atomic import replace_directory, write_atomic
 from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
 from g3t_ros.mapping.chunk_store import StoredChunk
-from g3t_ros.mapping.pose_graph import PoseGraph
+from g3t_ros.mapping.pose_graph import Edge, PoseGraph
 
 FORMAT_VERSION = 2
 CHUNK_ARRAYS = ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf")  # StoredChunk's, in its field order
@@ -117,16 +117,12 @@ def _load_graph(g: dict | None, config: dict, arrays: dict[str, np.ndarray]) -> 
     """The graph rebuilt with the saved estimate as its linearisation point."""
     if g is None:
         return None
-    graph = PoseGraph(g["group"], fix_scale=g["fix_scale"], relinearize_threshold=config["relinearize_threshold"],
-                      batch_max_iterations=config["batch_max_iterations"])
-    for cid in g["nodes"]:
-        graph.add_node(cid, arrays[f"pose{cid}"])
-    for cid, T, sigma in g["anchors"]:
-        graph.add_anchor(cid, np.array(T), sigma)
-    for e in g["edges"]:
-        graph.add_edge(e["i"], e["j"], np.array(e["T_i_j"]), e["sigmas"], robust=e["robust"], kind=e["kind"],
-                       kernel=e["kernel"], kernel_param=e["kernel_param"])
-    return graph
+    return PoseGraph.from_parts(
+        g["group"], g["fix_scale"], {cid: arrays[f"pose{cid}"] for cid in g["nodes"]},
+        {cid: (np.array(T), sigma) for cid, T, sigma in g["anchors"]},
+        [Edge(e["i"], e["j"], np.array(e["T_i_j"]), np.asarray(e["sigmas"], dtype=np.float64), e["robust"], e["kind"],
+              e["kernel"], e["kernel_param"]) for e in g["edges"]],
+        relinearize_threshold=config["relinearize_threshold"], batch_max_iterations=config["batch_max_iterations"])
 
 
 def chunk_summary(mapper) -> list[dict]:

@@ -91,6 +91,22 @@ class PoseGraph:
         self.anchors: dict[int, tuple[np.ndarray, float]] = {}
         self.edges: list[Edge] = []
 
+    @classmethod
+    def from_parts(cls, group: GroupName, fix_scale: bool, poses: dict[int, np.ndarray],
+                   anchors: dict[int, tuple[np.ndarray, float]], edges: list[Edge], **params) -> "PoseGraph":
+        """A graph of ``poses`` (node id -> T_world_chunk, in insertion order: the linearisation
+        point), ``anchors`` (node id -> (T_world_chunk, sigma)) and ``edges``; ``params`` as the
+        constructor's.  What a loaded state and a rolled-back chunk are rebuilt from."""
+        graph = cls(group, fix_scale=fix_scale, **params)
+        for cid, T in poses.items():
+            graph.add_node(cid, T)
+        for cid, (T, sigma) in anchors.items():
+            graph.add_anchor(cid, T, sigma)
+        for e in edges:
+            graph.add_edge(e.i, e.j, e.T_i_j, e.sigmas, robust=e.robust, kind=e.kind, kernel=e.kernel,
+                           kernel_param=e.kernel_param)
+        return graph
+
     # ---------------- sizes and conversions
     @property
     def dof(self) -> int:
