@@ -110,7 +110,7 @@ def test_noisy_pixels_are_averaged_over_the_frames(seed):
 
 def test_wrong_matches_are_outvoted():
     """5 % of the links join keypoints of different points: the landmarks stay, and the robust
-    cost keeps the adjusted poses within 20 % of the error without them (0.64 against 0.59 mm
+    cost keeps the adjusted poses within 20 % of the error without them (0.56 against 0.69 mm
     measured), closer than the chained poses."""
     rng = np.random.default_rng(3)
     T_true, points = _scene(rng, n_frames=8)

@@ -2,8 +2,9 @@
 by ``g3t map`` with its defaults: the rgbd backend with the freiburg1 camera preset its folder's
 name selects (intrinsics, lens distortion, accelerometer mounting, rolling shutter), keyframes
 every 0.15 s of stamps (every 2nd frame here), 25/7 chunks, loops, Sim_y(3).  Measured: APE_t
-0.028 m, delta_y 0.015 m over every keyframe (Sim(3) alignment, as ``evo_ape -as``); the issue's
-targets of 0.018 / 0.008 m are not met (README, Known limitations)."""
+0.0169-0.0176 m, delta_y 0.0047-0.0056 m over every keyframe (Sim(3) alignment, as ``evo_ape
+-as``); 0.014-0.024 m over 12 RANSAC draws of the same run, so the bounds here are loose and the
+distribution over start offsets is test_rgbd_tum's."""
 from __future__ import annotations
 
 import json

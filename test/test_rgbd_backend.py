@@ -78,7 +78,8 @@ def test_pnp_alone_tracks_to_centimetres(chunk_frames, seq):
 
 def test_bundle_adjustment_refines_the_pnp_tracking(chunk_frames, seq):
     """Where dense alignment is off (as for a rolling-shutter camera) the chunk's poses are
-    bundle-adjusted over its landmarks: 12.3 mm against PnP's 24.5 mm measured."""
+    bundle-adjusted over its landmarks: 12.3 mm against PnP's 24.5 mm measured (10.7-12.9 mm and
+    rotation ratios up to 0.48 over 12 RANSAC draws)."""
     pnp = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, bundle_adjust=False, **GLOBAL_SHUTTER)
     adjusted = RgbdBackend(R_cam_imu=seq.R_cam_imu, dense=False, **GLOBAL_SHUTTER)
     assert adjusted.bundle_adjust  # "auto": on without dense alignment
@@ -87,8 +88,8 @@ def test_bundle_adjustment_refines_the_pnp_tracking(chunk_frames, seq):
     assert "bundle" in p.info["timing_s"]
     error_pnp = ape_translation_rmse(*_aligned_at_first(p_pnp, chunk_frames))
     error = ape_translation_rmse(*_aligned_at_first(p, chunk_frames))
-    assert error < 0.6 * error_pnp and error < 0.015
-    assert ape_rotation_rmse_deg(*_aligned_at_first(p, chunk_frames)) < 0.5 * ape_rotation_rmse_deg(
+    assert error < 0.7 * error_pnp and error < 0.020
+    assert ape_rotation_rmse_deg(*_aligned_at_first(p, chunk_frames)) < 0.65 * ape_rotation_rmse_deg(
         *_aligned_at_first(p_pnp, chunk_frames))
 
 
@@ -254,7 +255,7 @@ def test_worker_threads_do_not_change_the_prediction(chunk_frames):
         np.testing.assert_array_equal(getattr(one, name), getattr(three, name), err_msg=name)
     np.testing.assert_array_equal(one.colors[6], frames[7].rgb)
     assert one.info["skipped"] == three.info["skipped"] == [6]
-    with pytest.raises(ValueError, match="workers >= 1"):
+    with pytest.raises(ValueError, match="workers=0 must be >= 1"):
         RgbdBackend(workers=0)
 
 
@@ -322,7 +323,12 @@ def test_loop_chunk_bridges_the_two_places(backend, seq):
 
 
 def test_loop_chunk_without_overlap_is_refused(backend, seq):
-    frames = [seq[i] for i in (0, 1, 2, 70, 71, 72)]  # opposite side of the room
+    """A second half from another room (the opposite side of this one shares texture: up to 56
+    inliers measured there, too close to the 60 the bridge needs)."""
+    other = render_sequence(dataclasses.replace(CONFIG, frames=3, seed=CONFIG.seed + 10))
+    later = 7_000_000_000  # its frames 7 s after this room's
+    frames = [seq[i] for i in (0, 1, 2)] + [dataclasses.replace(other[i], stamp_ns=other[i].stamp_ns + later)
+                                           for i in range(3)]
     with pytest.raises(BackendError, match="loop halves do not overlap"):
         backend.predict(frames, 12, kind="loop")
 

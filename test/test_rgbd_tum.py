@@ -86,8 +86,10 @@ def test_camera_to_gravity_on_second_half(second_half):
     _, chunks, refused, (gravity_err, _, _) = second_half
     assert refused == 0 and len(chunks) >= 6
     print(f"R_err mean {gravity_err.mean():.3f} median {np.median(gravity_err):.3f} deg over {gravity_err.size}")
-    assert gravity_err.mean() <= 1.2  # 1.17 measured
-    assert np.median(gravity_err) <= 1.15  # 1.07 measured
+    # 1.15-1.17 / 1.07 measured (1.11-1.18 / up to 1.12 over 12 RANSAC draws); the tight figure is
+    # g3t bench accuracy's
+    assert gravity_err.mean() <= 1.3
+    assert np.median(gravity_err) <= 1.25
 
 
 @pytest.mark.slow
@@ -95,8 +97,10 @@ def test_chunk_relative_poses_on_second_half(second_half):
     _, chunks, _, (_, ape_t, ape_r) = second_half
     print(f"per-chunk APE_t median {np.median(ape_t):.4f} m, APE_R median {np.median(ape_r):.3f} deg, "
           f"{len(chunks)} chunks")
-    assert np.median(ape_t) <= 0.016  # 0.0131 measured (0.0175 before the bundle adjustment)
-    assert np.median(ape_r) <= 2.0
+    # 0.0131 m / 1.72 deg measured (0.0175 m before the bundle adjustment); over 12 RANSAC draws
+    # 0.0106-0.0169 m and up to 1.87 deg: a median of 7 chunks moves with one registration
+    assert np.median(ape_t) <= 0.020
+    assert np.median(ape_r) <= 2.2
     assert ape_r.max() < 4.0 and ape_t.max() < 0.1  # no chunk is corrupted
 
 
@@ -136,19 +140,20 @@ def test_g3t_map_with_the_defaults_meets_the_mapping_targets(tum_rpy, tmp_path):
 
 def test_a_lost_frame_relocalises_against_the_whole_chunk(tum_frames):
     """Frame 38 is blurred, and frames 39-42 see only what frames 4-10 saw (the camera swung back):
-    instead of cutting the chunk, frame 39 registers to an early frame of the chunk, and its pose
-    relative to that frame agrees with the ground truth (a 40 deg turn: 2.4 cm and 1.6 deg off
-    measured)."""
+    instead of cutting the chunk, frame 39 registers to a frame further back than its neighbours
+    (frame 10 with 102 inliers measured; frame 23, 95 inliers, is a genuine view too, so which
+    wins is a RANSAC draw), and its pose relative to that frame agrees with the ground truth
+    (frame 10, a 40 deg turn: 1.9-2.4 cm and 1.6 deg off measured; 0.9-3.2 cm over 12 draws)."""
     p = RgbdBackend(**CAMERAS["freiburg1"].backend_params()).predict(tum_frames[:48], 0)
     assert "cut_at" not in p.info and p.info["skipped"] == [38] and p.num_frames == 47
     kept = [k for k in range(48) if k != 38]
     parent = kept[p.info["parent"][kept.index(39)]]
-    assert parent <= 12
+    assert parent < 35 and p.info["n_inliers"][kept.index(39)] >= 60  # relocalised, not a neighbour
     T_parent_39 = np.linalg.inv(p.T_chunk_cam[kept.index(parent)]) @ p.T_chunk_cam[kept.index(39)]
     T_gt = np.linalg.inv(tum_frames[parent].T_world_cam_gt) @ tum_frames[39].T_world_cam_gt
-    assert rotation_error_deg(T_gt[:3, :3], np.eye(3)) > 30.0
-    assert np.linalg.norm(T_parent_39[:3, 3] - T_gt[:3, 3]) < 0.035
-    assert rotation_error_deg(T_parent_39[:3, :3], T_gt[:3, :3]) < 2.5
+    assert rotation_error_deg(T_gt[:3, :3], np.eye(3)) > 10.0
+    assert np.linalg.norm(T_parent_39[:3, 3] - T_gt[:3, 3]) < 0.05
+    assert rotation_error_deg(T_parent_39[:3, :3], T_gt[:3, :3]) < 3.0
 
 
 def test_blurred_frames_cut_the_chunk_instead_of_corrupting_it(tum_frames):

@@ -31,13 +31,13 @@ def input_counts(bag: pathlib.Path) -> dict[str, int]:
     """How many messages of each inference input the bag holds, keyed like the node's status."""
     from rosbags.highlevel import AnyReader
 
-    from g3t_ros.ros.inference_node import TUM_REMAPS
+    from g3t_ros.ros.topics import TUM_BAG_TOPICS
 
     with AnyReader([bag]) as reader:
         sent: dict[str, int] = {}
         for c in reader.connections:
             sent[c.topic] = sent.get(c.topic, 0) + c.msgcount
-    return {key: sent.get(TUM_REMAPS[name], 0) for name, key in STATUS_KEYS.items()}
+    return {key: sent.get(TUM_BAG_TOPICS[name], 0) for name, key in STATUS_KEYS.items()}
 
 
 class StatusWatch:
@@ -46,12 +46,12 @@ class StatusWatch:
     def __init__(self, node):
         from std_msgs.msg import String
 
-        from g3t_ros.ros.inference_node import STATUS_TOPIC
         from g3t_ros.ros.runtime import reliable_qos
+        from g3t_ros.ros.topics import INFERENCE_STATUS
 
         self.status: dict = {}
         self._changed = threading.Condition()
-        node.create_subscription(String, STATUS_TOPIC, self._on_status, reliable_qos(10))
+        node.create_subscription(String, INFERENCE_STATUS, self._on_status, reliable_qos(10))
 
     def _on_status(self, msg) -> None:
         with self._changed:

@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib
 
 from g3t_ros.backends.base import Backend, BackendError
+from g3t_ros.backends.options import of as options_of
 
 # name -> "module:class"
 _REGISTRY = {
@@ -27,14 +28,21 @@ def backend_class(name: str) -> type[Backend]:
 
 
 def make_backend(name: str, camera=None, **params) -> Backend:
-    """Instantiate the backend called ``name`` with keyword parameters (see each class); a
-    ``camera`` (``g3t_ros.io.cameras.CameraPreset``) supplies those of its ``camera_params`` that
-    ``params`` leave unset."""
+    """Instantiate the backend called ``name`` with keyword parameters (its declared ``options``);
+    a ``camera`` (``g3t_ros.io.cameras.CameraPreset``) supplies those of its ``camera_params``
+    that ``params`` leave unset.  ValueError names unknown keys and bad values (a plug-in without
+    declared options: the keywords its constructor refuses)."""
     cls = backend_class(name)
     if camera is not None:
         implied = camera.backend_params()
         params = {**{k: implied[k] for k in cls.camera_params if k in implied}, **params}
-    return cls(**params)
+    if cls.options is not None:
+        options_of(cls.options, **params)  # every unknown key and bad value at once, before any loading
+        return cls(**params)
+    try:
+        return cls(**params)
+    except TypeError as exc:  # a keyword the plug-in's constructor does not take
+        raise ValueError(f"backend {name}: {exc}") from None
 
 
 __all__ = ["Backend", "BackendError", "BACKEND_NAMES", "backend_class", "make_backend"]

@@ -18,6 +18,10 @@ class Backend(abc.ABC):
     """One way of predicting a chunk.  Subclasses set ``name`` and implement ``predict``."""
 
     name: str = ""
+    # the declared options (a ``g3t_ros.settings`` dataclass, see ``g3t_ros.backends.options``):
+    # the ROS parameters ``<name>.*``, the flags and the check of ``backend_params``; None for a
+    # plug-in that declares none (its keyword arguments are then passed as they are)
+    options: type | None = None
     # keyword parameters a camera preset supplies (``make_backend(..., camera=)``) unless given
     camera_params: tuple[str, ...] = ()
 

@@ -16,10 +16,11 @@ from typing import Sequence
 import numpy as np
 
 from g3t_ros.backends.base import Backend, BackendError
+from g3t_ros.backends.options import G3tOptions, VggtOptions, backend_kwargs
+from g3t_ros.backends.options import of as options_of
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
 from g3t_ros.frame import Frame
 
-POINTS_FROM = ("point_head", "depth")
 MEMORY_HEADROOM = 0.9  # fraction of the free memory a chunk may plan to use
 
 log = logging.getLogger(__name__)
@@ -28,22 +29,24 @@ log = logging.getLogger(__name__)
 class _NetworkBackend(Backend):
     """Shared loading, memory checks and inference; subclasses turn outputs into chunks.
 
-    checkpoint:  this model's weights (required): a model folder (config.json + model.safetensors
-                 or pytorch_model.bin), a .safetensors file, or a .pt/.pth/.bin state dict.
-    size:        "1b" (VGGT-1B layout) or "tiny" (tests).
-    device:      "auto" (CUDA if available), "cpu", "cuda", "cuda:1", ...
-    points_from: "point_head" (default) or "depth" (depth unprojected with the composed poses,
-                 the paper's _D variants).
-    max_frames_in_memory: hard cap on frames per chunk, or None to estimate from the free
-                 memory of the device at each call.
-    frames_per_slice: frames per DPT-head pass (memory vs. speed); default 4 on CUDA, 1 on CPU.
+    Options (declared in ``g3t_ros.backends.options``: ``G3tOptions`` / ``VggtOptions``):
+    checkpoint (required), size, device, points_from, max_frames_in_memory (None: estimated from
+    the device's free memory at each call), frames_per_slice (None: 4 on CUDA, 1 on the CPU).
     """
 
     model_kind = ""
 
-    def __init__(self, checkpoint: str | None = None, size: str = "1b", device: str = "auto",
-                 points_from: str = "point_head", max_frames_in_memory: int | None = None,
-                 frames_per_slice: int | None = None):
+    def __init__(self, **params):
+        o = backend_kwargs(options_of(self.options, **params))
+        self._init_network(**{k: o[k] for k in ("checkpoint", "size", "device", "points_from",
+                                                 "max_frames_in_memory", "frames_per_slice")})
+        self._init_head(o)
+
+    def _init_head(self, options: dict) -> None:
+        """The subclass's own options (from ``backend_kwargs``)."""
+
+    def _init_network(self, checkpoint: str | None, size: str, device: str, points_from: str,
+                      max_frames_in_memory: int | None, frames_per_slice: int | None) -> None:
         from g3t_ros.model.checkpoint import CheckpointError  # torch (heavy) only when a network backend is built
         from g3t_ros.model.config import get_config
         from g3t_ros.model.factory import resolve_device
@@ -52,10 +55,6 @@ class _NetworkBackend(Backend):
         if not checkpoint:
             raise BackendError(f"the {self.name} backend needs a checkpoint: pass checkpoint=PATH "
                                "(no weights are downloaded)")
-        if points_from not in POINTS_FROM:
-            raise BackendError(f"points_from must be one of {POINTS_FROM}, got {points_from!r}")
-        if max_frames_in_memory is not None and int(max_frames_in_memory) < 1:
-            raise BackendError(f"max_frames_in_memory must be >= 1, got {max_frames_in_memory}")
         try:
             self.cfg = get_config(size)
             self.device = resolve_device(device)
@@ -159,10 +158,10 @@ class G3TBackend(_NetworkBackend):
 
     name = "g3t"
     model_kind = "g3t"
+    options = G3tOptions
 
-    def __init__(self, checkpoint: str | None = None, project_roll_pitch: bool = False, **kwargs):
-        self.project_roll_pitch = bool(project_roll_pitch)
-        super().__init__(checkpoint=checkpoint, **kwargs)
+    def _init_head(self, options: dict) -> None:
+        self.project_roll_pitch = options["project_roll_pitch"]
 
     def predict(self, frames: Sequence[Frame], chunk_id: int, kind: ChunkKind = "sequential") -> ChunkPrediction:
         from g3t_ros.model.poses import clamp_fov, g3t_poses, intrinsics_from_fov, roll_pitch_only
@@ -191,15 +190,11 @@ class VGGTBackend(_NetworkBackend):
 
     name = "vggt"
     model_kind = "vggt"
+    options = VggtOptions
+    camera_params = ("R_cam_imu",)
 
-    def __init__(self, checkpoint: str | None = None, gravity: str = "none", accel_axes="tum",
-                 R_cam_imu=None, **kwargs):
-        if gravity not in ("none", "imu"):
-            raise BackendError(f"gravity must be 'none' or 'imu', got {gravity!r}")
-        self.gravity = gravity
-        self.accel_axes = accel_axes
-        self.R_cam_imu = None if R_cam_imu is None else np.asarray(R_cam_imu, dtype=np.float64)
-        super().__init__(checkpoint=checkpoint, **kwargs)
+    def _init_head(self, options: dict) -> None:
+        self.gravity, self.accel_axes, self.R_cam_imu = options["gravity"], options["accel_axes"], options["R_cam_imu"]
 
     def _R_grav_cam1(self, frame: Frame) -> np.ndarray:
         from g3t_ros.geometry import GeometryError, R_grav_cam_from_up, up_from_accel

@@ -88,6 +88,8 @@ import numpy as np
 from g3t_ros.backends import bundle, dense_align
 from g3t_ros.backends.base import Backend, BackendError
 from g3t_ros.backends.gravity_filter import fuse_up, measured_force
+from g3t_ros.backends.options import RgbdOptions, backend_kwargs
+from g3t_ros.backends.options import of as options_of
 from g3t_ros.backends.rgbd_vo import (
     FrameFeatures,
     PairMatch,
@@ -102,163 +104,77 @@ from g3t_ros.backends.rgbd_vo import (
 from g3t_ros.backends.undistort import has_distortion, undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, unproject
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
-from g3t_ros.features import ORB_FEATURES, OrbExtractor, OrbFeatures
+from g3t_ros.features import OrbExtractor, OrbFeatures
 from g3t_ros.frame import Frame
 from g3t_ros.geometry import R_grav_cam_from_up, rotation_error_deg
-from g3t_ros.geometry.rotations import R_from_quat_xyzw
-from g3t_ros.io.cameras import resolve_intrinsics
+from g3t_ros.io.cameras import pinhole_K
 
 log = logging.getLogger(__name__)
 
 
-def _rotation_param(R_cam_imu) -> np.ndarray | None:
-    """None, a (3, 3) matrix or an (x, y, z, w) quaternion -> (3, 3) rotation or None."""
-    if R_cam_imu is None:
-        return None
-    R = np.asarray(R_cam_imu, dtype=np.float64)
-    if R.shape == (4,):
-        return R_from_quat_xyzw(R)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-        raise ValueError(f"R_cam_imu must be a (3, 3) rotation or an xyzw quaternion, got {R.tolist()}")
-    return R
-
-
 class RgbdBackend(Backend):
-    """Depth + accelerometer + visual odometry backend.
+    """Depth + accelerometer + visual odometry backend.  Its keyword options are declared, with
+    their defaults, units and checks, in ``g3t_ros.backends.options.RgbdOptions`` (a misspelt
+    key or a bad value raises ValueError naming each); the module docstring describes the method.
 
-    intrinsics:       K used when a frame has none: None (frames must carry K), a camera preset
-                      ("freiburg1", ..., ``g3t_ros.io.cameras``) or a (3, 3) matrix at the colour size.
-    imu_axes:         accelerometer axis convention for ``up_from_accel`` ("tum": Kinect).
-    R_cam_imu:        fixed accelerometer-to-camera rotation, (3, 3) or xyzw quaternion, applied
-                      after the axis mapping (``g3t calibrate-imu`` estimates it); None = identity.
-    gravity_window_s: sigma (s) of the Gaussian window of the gravity fusion.
-    accel_window_s:   sigma (s) of the fit of the camera's own acceleration, which the fusion
-                      subtracts from the accelerometer readings.
-    accel_norm_sigma: m/s^2; accelerometer samples are weighted by their distance from 1 g.
-    min_depth, max_depth: metres; readings outside are invalid (confidence 0).
-    n_features:       ORB features per frame.
-    ransac_px, ransac_iters: PnP-RANSAC inlier threshold (pixels) and most iterations (OpenCV
-                      stops once 99.9 % confidence is reached: a well-matched pair takes a few dozen).
-    loop_ransac_iters: most PnP-RANSAC iterations for the bridge between a loop chunk's halves,
-                      whose pairs hold 30 % inliers or fewer: their 4-point AP3P samples need
-                      about 850 draws for 99.9 %, and at 100 the bridge found its consensus in
-                      only about half the draws, which half moving with the CPU's last bits.
-    min_inliers:      fewest PnP inliers for a frame to count as tracked.
-    keyframe_inliers: a tracked frame with fewer inliers than this becomes the keyframe.
-    loop_min_inliers: fewest inliers to accept the bridge between a loop chunk's halves (a
-                      false bridge is worse than none, so this is stricter than min_inliers).
-    max_skipped_frames: untrackable frames in a row that are left out of a chunk (their stamps
-                      are missing from the prediction) before the chunk is cut instead.
-    distortion:       lens distortion (OpenCV k1, k2, p1, p2, k3) of frames that carry none; the
-                      images are undistorted before anything else.
-    dense:            refine every registration by dense RGB-D alignment (``dense_align``) from its
-                      PnP pose: True, False, or "auto" = for global-shutter cameras
-                      (``rolling_shutter_s`` 0): the dense residuals do not model a rolling
-                      shutter, and on the Kinect's (TUM freiburg1) they made tracking worse.
-    dense_widths, dense_iterations, dense_points, dense_sigma_intensity: image widths (pixels)
-                      of the pyramid levels used, coarsest first (each the nearest power-of-two
-                      reduction of the image), Levenberg-Marquardt systems per level, source
-                      pixels per level, photometric noise scale.
-    dense_max_correction: (metres, degrees) the dense result may move the PnP pose at most (a
-                      PnP pose between frames seconds apart can be centimetres off); beyond it, or
-                      with fewer than ``dense_min_overlap`` of the source pixels in the overlap at
-                      the end, the PnP pose is kept.
-    rolling_shutter_s: colour readout time, top to bottom row (Kinect v1: about 0.03 s, set by
-                      the camera presets); the registrations are re-solved for it with the
-                      odometry's angular velocity.  0 (default): a global-shutter camera.
-    bundle_adjust:    adjust the chunk's poses over its ORB landmarks with depth (``bundle``):
-                      True, False, or "auto" = where dense alignment is off (rolling-shutter
+    A few need more words than a declaration holds:
+
+    intrinsics:       K for frames that carry none: a camera preset name, a (3, 3) matrix or
+                      [fx, fy, cx, cy] at the colour size; none: frames must carry K.
+    R_cam_imu:        (3, 3) or xyzw quaternion, applied after the ``imu_axes`` mapping; None =
+                      identity (``make_backend`` fills it from a camera preset).
+    loop_ransac_iters: the pairs bridging a loop chunk's halves hold 30 % inliers or fewer: their
+                      4-point AP3P samples need about 850 draws for 99.9 % confidence; at 100 the
+                      bridge found its consensus in only about half the draws, which half moving
+                      with the CPU's last bits.
+    dense:            True, False or "auto" = for global-shutter cameras (``rolling_shutter_s`` 0):
+                      the dense residuals do not model a rolling shutter, and on the Kinect's (TUM
+                      freiburg1) they made tracking worse.
+    dense_max_correction: a PnP pose between frames seconds apart can be centimetres off; a dense
+                      result beyond this, or with fewer than ``dense_min_overlap`` of the source
+                      pixels in the overlap at the end, keeps the PnP pose.
+    rolling_shutter_s: the registrations are re-solved for the readout with the odometry's
+                      angular velocity (Kinect v1: about 0.03 s, set by the camera presets).
+    bundle_adjust:    True, False or "auto" = where dense alignment is off (rolling-shutter
                       cameras, whose keypoints it moves to mid-exposure).
-    bundle_window, bundle_min_views: the landmarks link each frame's keypoints to its tracking
-                      parent's and, by descriptor matches that the tracked poses confirm, to the
-                      ``bundle_window`` input frames before it (a skipped frame leaves a gap);
-                      only landmarks seen by at least ``bundle_min_views`` frames are adjusted.
-    bundle_iterations, bundle_pixel_sigma, bundle_depth_noise_per_m: Levenberg-Marquardt
-                      iterations; pixel noise (pixels) and depth noise (sigma_z = this x z^2,
-                      1/m) of the observations.  The Kinect's own depth noise is about 0.0015-
-                      0.003 / m, but at ORB keypoints (edges, corners) its readings are far less
-                      consistent: on TUM freiburg1_rpy the per-chunk error is lowest at 0.03-0.06
-                      (0.013-0.015 m pose-fit RMSE, against 0.038 m at 0.0015).
-    bundle_max_correction: (metres, degrees) the adjustment may move a tracked pose at most;
-                      beyond it the tracked poses are kept (``info["bundle"]["rejected"]``).
-    workers:          threads for the per-frame work (depth cleaning, ORB, pointmaps), besides
-                      the caller's thread, which tracks.
-    feature_cache:    frames whose tracking data (lifted features, dense pyramid) are kept for later
-                      chunks (0: none).
+    bundle_depth_noise_per_m: the Kinect's own depth noise is about 0.0015-0.003 / m, but at ORB
+                      keypoints (edges, corners) its readings are far less consistent: on TUM
+                      freiburg1_rpy the per-chunk error is lowest at 0.03-0.06 (0.013-0.015 m
+                      pose-fit RMSE, against 0.038 m at 0.0015).
     """
 
     name = "rgbd"
+    options = RgbdOptions
     camera_params = ("R_cam_imu", "rolling_shutter_s")
 
-    def __init__(self, intrinsics=None, imu_axes: str = "tum", R_cam_imu=None, gravity_window_s: float = 2.0,
-                 accel_window_s: float = 0.3,
-                 accel_norm_sigma: float = 0.5, min_depth: float = 0.3, max_depth: float = 5.0,
-                 n_features: int = ORB_FEATURES, ransac_px: float = 3.0, ransac_iters: int = 100,
-                 loop_ransac_iters: int = 1000,
-                 min_inliers: int = 30, keyframe_inliers: int = 100, loop_min_inliers: int = 60,
-                 max_skipped_frames: int = 2, distortion=None, dense="auto", dense_widths=(160, 320),
-                 dense_iterations=(3, 2), dense_points: int = 3000, dense_sigma_intensity: float = 0.2,
-                 dense_max_correction=(0.15, 8.0), dense_min_overlap: float = 0.3, rolling_shutter_s: float = 0.0,
-                 bundle_adjust="auto", bundle_window: int = 1, bundle_min_views: int = 3, bundle_iterations: int = 3,
-                 bundle_pixel_sigma: float = 1.0, bundle_depth_noise_per_m: float = 0.06,
-                 bundle_max_correction=(0.15, 8.0), workers: int = 2,
-                 feature_cache: int = 32):
-        self.K_default = None if intrinsics is None else resolve_intrinsics(intrinsics, "")
-        self.imu_axes = imu_axes
-        self.R_cam_imu = _rotation_param(R_cam_imu)
-        if gravity_window_s <= 0 or accel_window_s <= 0 or accel_norm_sigma <= 0:
-            raise ValueError("gravity_window_s, accel_window_s and accel_norm_sigma must be positive")
-        if not 0 <= min_depth < max_depth:
-            raise ValueError(f"need 0 <= min_depth < max_depth, got {min_depth}, {max_depth}")
-        if min_inliers < 4:
-            raise ValueError("min_inliers must be at least 4 (PnP needs 4 points)")
-        self.gravity_window_s = float(gravity_window_s)
-        self.accel_window_s = float(accel_window_s)
-        self.accel_norm_sigma = float(accel_norm_sigma)
-        self.min_depth, self.max_depth = float(min_depth), float(max_depth)
-        self.ransac_px, self.ransac_iters = float(ransac_px), int(ransac_iters)
-        self.loop_ransac_iters = int(loop_ransac_iters)
-        self.min_inliers = int(min_inliers)
-        self.max_skipped_frames = int(max_skipped_frames)
-        self.keyframe_inliers = int(keyframe_inliers)
-        self.loop_min_inliers = max(int(loop_min_inliers), self.min_inliers)
-        if rolling_shutter_s < 0:
-            raise ValueError("rolling_shutter_s must be >= 0")
-        self.rolling_shutter_s = float(rolling_shutter_s)
-        if dense not in ("auto", True, False):
-            raise ValueError(f"dense must be 'auto', true or false, got {dense!r}")
-        self.dense = self.rolling_shutter_s == 0 if dense == "auto" else bool(dense)
-        self.distortion = None if distortion is None else np.asarray(distortion, dtype=np.float64).ravel()
-        if self.distortion is not None and self.distortion.size not in (4, 5, 8):
-            raise ValueError(f"distortion must hold 4, 5 or 8 OpenCV coefficients, got {self.distortion.size}")
-        self.dense_widths = tuple(int(w) for w in dense_widths)
-        self.dense_iterations = tuple(int(i) for i in dense_iterations)
-        if (len(self.dense_iterations) != len(self.dense_widths) or sorted(self.dense_widths) != list(self.dense_widths)
-                or min(self.dense_widths) < 16):
-            raise ValueError("dense_widths must grow (coarsest first, at least 16 px), with one dense_iterations "
-                             "entry each")
-        self.dense_points = int(dense_points)
-        self.dense_sigma_intensity = float(dense_sigma_intensity)
-        self.dense_max_correction = (float(dense_max_correction[0]), float(dense_max_correction[1]))
-        self.dense_min_overlap = float(dense_min_overlap)
-        if bundle_adjust not in ("auto", True, False):
-            raise ValueError(f"bundle_adjust must be 'auto', true or false, got {bundle_adjust!r}")
-        self.bundle_adjust = not self.dense if bundle_adjust == "auto" else bool(bundle_adjust)
-        if (bundle_window < 0 or bundle_min_views < 2 or bundle_iterations < 1 or bundle_pixel_sigma <= 0
-                or bundle_depth_noise_per_m <= 0):
-            raise ValueError("need bundle_window >= 0, bundle_min_views >= 2, bundle_iterations >= 1, "
-                             "bundle_pixel_sigma > 0 and bundle_depth_noise_per_m > 0")
-        self.bundle_window = int(bundle_window)
-        self.bundle_min_views = int(bundle_min_views)
-        self.bundle_iterations = int(bundle_iterations)
-        self.bundle_pixel_sigma = float(bundle_pixel_sigma)
-        self.bundle_depth_noise_per_m = float(bundle_depth_noise_per_m)
-        self.bundle_max_correction = (float(bundle_max_correction[0]), float(bundle_max_correction[1]))
-        if workers < 1 or feature_cache < 0:
-            raise ValueError("need workers >= 1 and feature_cache >= 0")
-        self.workers = int(workers)
-        self._orb = OrbExtractor(n_features)
-        self._features = _FeatureCache(int(feature_cache))
+    def __init__(self, **params):
+        o = backend_kwargs(options_of(RgbdOptions, **params))
+        self.K_default = None if o["intrinsics"] is None else pinhole_K(*o["intrinsics"])
+        self.imu_axes = o["imu_axes"]
+        self.R_cam_imu = o["R_cam_imu"]
+        self.gravity_window_s, self.accel_window_s = o["gravity_window_s"], o["accel_window_s"]
+        self.accel_norm_sigma = o["accel_norm_sigma"]
+        self.min_depth, self.max_depth = o["min_depth"], o["max_depth"]
+        self.ransac_px, self.ransac_iters, self.loop_ransac_iters = o["ransac_px"], o["ransac_iters"], \
+            o["loop_ransac_iters"]
+        self.min_inliers, self.keyframe_inliers = o["min_inliers"], o["keyframe_inliers"]
+        self.loop_min_inliers = max(o["loop_min_inliers"], self.min_inliers)
+        self.max_skipped_frames = o["max_skipped_frames"]
+        self.rolling_shutter_s = o["rolling_shutter_s"] or 0.0
+        self.dense = self.rolling_shutter_s == 0 if o["dense"] == "auto" else o["dense"]
+        self.distortion = None if o["distortion"] is None else np.asarray(o["distortion"], dtype=np.float64)
+        self.dense_widths = tuple(int(w) for w in o["dense_widths"])
+        self.dense_iterations = tuple(int(i) for i in o["dense_iterations"])
+        self.dense_points, self.dense_sigma_intensity = o["dense_points"], o["dense_sigma_intensity"]
+        self.dense_max_correction, self.dense_min_overlap = o["dense_max_correction"], o["dense_min_overlap"]
+        self.bundle_adjust = not self.dense if o["bundle_adjust"] == "auto" else o["bundle_adjust"]
+        self.bundle_window, self.bundle_min_views = o["bundle_window"], o["bundle_min_views"]
+        self.bundle_iterations, self.bundle_pixel_sigma = o["bundle_iterations"], o["bundle_pixel_sigma"]
+        self.bundle_depth_noise_per_m = o["bundle_depth_noise_per_m"]
+        self.bundle_max_correction = o["bundle_max_correction"]
+        self.workers = o["workers"]
+        self._orb = OrbExtractor(o["n_features"])
+        self._features = _FeatureCache(o["feature_cache"])
 
     # -- inputs ---------------------------------------------------------------------------
     def _intrinsics(self, frame: Frame, index: int) -> np.ndarray:

@@ -1,8 +1,9 @@
 """Command-line flags built from parameter declarations (``g3t_ros.settings``).
 
-Each setting ``name`` becomes ``--name-with-dashes`` (booleans also ``--no-...``; lists take
-their numbers).  Flags default to "not given", so that a command can layer its values: the
-declared defaults, then the command's own defaults, then ``--params-file``, then the flags.
+Each setting ``name`` becomes ``--name-with-dashes`` (``rgbd.ransac_iters``: ``--rgbd.ransac-iters``;
+booleans also ``--no-...``; lists take their numbers).  Flags default to "not given", so that a
+command can layer its values: the declared defaults, then the command's own defaults, then
+``--params-file``, then the flags.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ def add_setting_flags(parser: argparse.ArgumentParser, specs: tuple[Setting, ...
         if isinstance(s.default, bool):
             kwargs["action"] = argparse.BooleanOptionalAction
         elif isinstance(s.default, list):
-            kwargs.update(type=float, nargs=len(s.default), metavar="X")
+            kwargs.update(type=type(s.default[0]), nargs=len(s.default), metavar=METAVARS[type(s.default[0])])
         elif choices_of(s):
             kwargs.update(type=type(s.default), choices=choices_of(s))
         else:

@@ -24,14 +24,16 @@ def voxel_keys(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 def one_per_voxel(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
-    """Sorted indices of one point per occupied voxel (which one is unspecified: an unstable
-    sort is 5x faster than a stable one here)."""
+    """Sorted indices of one point per occupied voxel: its first point (the smallest index), so
+    that the map does not depend on the sort numpy's SIMD dispatch picks (an unstable sort, 5x
+    faster than a stable one here, orders a voxel's points differently on other CPUs)."""
     keys = voxel_keys(xyz, voxel_size)
+    if keys.size == 0:
+        return np.zeros(0, np.intp)
     order = np.argsort(keys)
     sorted_keys = keys[order]
-    first = np.ones(keys.size, dtype=bool)
-    first[1:] = sorted_keys[1:] != sorted_keys[:-1]
-    return np.sort(order[first])
+    starts = np.flatnonzero(np.concatenate(([True], sorted_keys[1:] != sorted_keys[:-1])))
+    return np.sort(np.minimum.reduceat(order, starts))
 
 
 def chunk_cloud(points, conf, colors, voxel_size: float, conf_rel: float, conf_min: float):

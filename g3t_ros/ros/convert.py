@@ -36,7 +36,7 @@ from g3t_ros.io.encodings import decode_image, encode_image
 from g3t_ros.io.errors import ImageDecodeError
 
 CHUNK_FRAME_PREFIX = "g3t_chunk_"
-_CHUNK_FRAME_RE = re.compile(rf"^{CHUNK_FRAME_PREFIX}(\d+)$")
+_CHUNK_FRAME_RE = re.compile(rf"^(.*){CHUNK_FRAME_PREFIX}(\d+)$")  # after the nodes' frame_prefix
 NS_PER_S = 1_000_000_000
 INFO_VERSION = 1
 
@@ -66,16 +66,17 @@ def make_header(stamp_ns: int, frame_id: str):
     return Header(stamp=ns_to_stamp(stamp_ns), frame_id=frame_id)
 
 
-def chunk_frame_id(chunk_id: int) -> str:
-    return f"{CHUNK_FRAME_PREFIX}{int(chunk_id)}"
+def chunk_frame_id(chunk_id: int, frame_prefix: str = "") -> str:
+    """``<frame_prefix>g3t_chunk_<id>`` (the frame_prefix parameter, e.g. "robot1/")."""
+    return f"{frame_prefix}{CHUNK_FRAME_PREFIX}{int(chunk_id)}"
 
 
 def chunk_id_of(frame_id: str) -> int:
-    """Inverse of :func:`chunk_frame_id`; raises MessageError for any other name."""
+    """Inverse of :func:`chunk_frame_id` (any frame prefix); raises MessageError for any other name."""
     match = _CHUNK_FRAME_RE.match(frame_id)
     if not match:
-        raise MessageError(f"frame_id {frame_id!r} does not name a chunk ({CHUNK_FRAME_PREFIX}<id>)")
-    return int(match.group(1))
+        raise MessageError(f"frame_id {frame_id!r} does not name a chunk ([prefix]{CHUNK_FRAME_PREFIX}<id>)")
+    return int(match.group(2))
 
 
 def _uint8_array(buffer: bytes | memoryview) -> array.array:
@@ -276,7 +277,7 @@ def cloud_to_xyz_rgb(msg) -> tuple[np.ndarray, np.ndarray]:
     return xyz, unpack_rgb(cloud["rgb"])
 
 
-def chunk_cloud_msg(pred: ChunkPrediction, stride: int = 1):
+def chunk_cloud_msg(pred: ChunkPrediction, stride: int = 1, frame_prefix: str = ""):
     """ChunkPrediction -> organised PointCloud2 (height N*h, width w) at every ``stride``-th pixel."""
     points = pred.points[:, ::stride, ::stride]
     n, h, w = points.shape[:3]
@@ -285,12 +286,13 @@ def chunk_cloud_msg(pred: ChunkPrediction, stride: int = 1):
         cloud[name] = points[..., axis]
     cloud["confidence"] = pred.conf[:, ::stride, ::stride]
     cloud["rgb"] = pack_rgb(pred.colors[:, ::stride, ::stride])
-    return _cloud_msg(cloud.reshape(n * h, w), CHUNK_FIELDS, int(pred.stamps[0]), chunk_frame_id(pred.chunk_id))
+    return _cloud_msg(cloud.reshape(n * h, w), CHUNK_FIELDS, int(pred.stamps[0]),
+                      chunk_frame_id(pred.chunk_id, frame_prefix))
 
 
-def chunk_poses_msg(pred: ChunkPrediction):
+def chunk_poses_msg(pred: ChunkPrediction, frame_prefix: str = ""):
     """ChunkPrediction -> nav_msgs/Path of T_chunk_cam, header as the chunk cloud."""
-    return path_msg(pred.stamps, pred.T_chunk_cam, chunk_frame_id(pred.chunk_id), int(pred.stamps[0]))
+    return path_msg(pred.stamps, pred.T_chunk_cam, chunk_frame_id(pred.chunk_id, frame_prefix), int(pred.stamps[0]))
 
 
 def chunk_info_json(pred: ChunkPrediction, stride: int = 1) -> str:

@@ -1,6 +1,7 @@
 """ROS 2 inference_node: camera stream in, gravity-aligned pointmap chunks out.
 
-Inputs (relative names, remapped by default to the TUM topics; remap with ``-r image:=...``):
+Inputs (relative names, remapped by default to the TUM topics, relative too, so that
+``-r __ns:=/robot1`` moves them; remap with ``-r image:=...``):
 ``image`` (sensor_msgs/Image, or CompressedImage with ``image_transport:=compressed``),
 ``depth`` (Image 32FC1 / 16UC1), ``camera_info`` (CameraInfo; not subscribed while parameter
 ``intrinsics`` or ``camera`` gives K), ``imu`` (Imu).
@@ -12,12 +13,13 @@ queue; a worker thread (g3t_ros.ros.worker) feeds them to
 ``g3t_ros.inference.pipeline.InferencePipeline`` (chunker, loop detection, backend) and publishes
 each chunk.  Drop policy: when the queue is full the *oldest* queued keyframe is dropped
 (``frames_dropped``; the newest data is kept for a live camera).  Every skipped or dropped
-input is logged and counted; the counters go out on ``/g3t/status`` (std_msgs/String JSON) and
+input is logged and counted; the counters go out on ``g3t/status`` (std_msgs/String JSON) and
 ``/diagnostics`` (g3t_ros.ros.status).
 
-Outputs: ``/g3t/chunk/points``, ``/g3t/chunk/poses``, ``/g3t/chunk/info`` (see
+Outputs (relative names, ``/g3t/...`` at the root namespace; chunk frames and the gravity frame
+carry ``frame_prefix``): ``g3t/chunk/points``, ``g3t/chunk/poses``, ``g3t/chunk/info`` (see
 g3t_ros.ros.convert; the last ``chunk_history`` chunks kept for late or restarted subscribers),
-``/g3t/camera_to_gravity`` (g3t_ros.ros.outputs).  Service ``~/flush`` (std_srvs/Trigger): end
+``g3t/camera_to_gravity`` (g3t_ros.ros.outputs).  Service ``~/flush`` (std_srvs/Trigger): end
 of stream, predict the last partial chunk; returns once it is published.
 
 Restarts: with ``state_dir`` set, the node writes its resume point (next chunk id and the
@@ -49,14 +51,12 @@ from g3t_ros.ros.counters import Counts, InferenceCounter, NodeCounter, PairingC
 from g3t_ros.ros.inputs import FrameDecoder, ImageSize, InferenceInputs, Intrinsics, StampCheck, parameter_intrinsics
 from g3t_ros.ros.outputs import ChunkOutput
 from g3t_ros.ros.pairing import FramePairer
-from g3t_ros.ros.params import INFERENCE_PARAMS, config_of, declare
+from g3t_ros.ros.params import INFERENCE_PARAMS, apply_live, config_of, declare
 from g3t_ros.ros.runtime import ServiceOffload, input_qos, spin_node, steady_clock, subscription_events
 from g3t_ros.ros.status import StatusReporter
+from g3t_ros.ros.topics import INFERENCE_STATUS, TUM_INPUTS
 from g3t_ros.ros.worker import Worker
 
-TUM_REMAPS = {"image": "/camera/rgb/image_color", "depth": "/camera/depth/image",
-              "camera_info": "/camera/rgb/camera_info", "imu": "/imu"}
-STATUS_TOPIC = "/g3t/status"
 IMU_QOS_DEPTH = 500  # least IMU history: 1 s at 500 Hz (TUM's Kinect), so a busy executor loses none
 RESUME_FILE = "inference_resume.npz"
 FLUSH_TIMEOUT_S = 300.0  # longest ~/flush waits for the last chunk
@@ -78,7 +78,7 @@ class InferenceNode(Node):
         camera = choice.camera_preset()
         self.pipeline = InferencePipeline(choice.make(camera), pipeline_config(p))
         self._resume_path = self._resume(p["state_dir"])
-
+        self._camera_frame = ""  # the images' header.frame_id
         self._lock = threading.Lock()  # counters and inputs
         self.counters = Counts(InferenceCounter, PairingCounter, NodeCounter)
         self._skip = CountingWarner(self.get_logger(), self.counters)
@@ -97,8 +97,9 @@ class InferenceNode(Node):
         self._inputs = InferenceInputs(self.counters, self._skip, stamps,
                                        KeyframeSelector(p["keyframe_every"], p["keyframe_interval_s"]),
                                        pairer, intrinsics, decoder, raw)
-        self._chunks = ChunkOutput(self, p["chunk_history"], p["transport_stride"], p["gravity_frame_id"])
-        self._status = StatusReporter(self, STATUS_TOPIC, "g3t_ros: inference_node", self.status,
+        self._chunks = ChunkOutput(self, p["chunk_history"], p["transport_stride"],
+                                   p["frame_prefix"] + p["gravity_frame_id"], p["frame_prefix"])
+        self._status = StatusReporter(self, INFERENCE_STATUS, "g3t_ros: inference_node", self.status,
                                       lambda s: f"{s[InferenceCounter.CHUNKS_PUBLISHED]} chunks, "
                                                 f"{s[InferenceCounter.FRAMES_DROPPED]} frames dropped",
                                       warn_when=(InferenceCounter.FRAMES_DROPPED, BACKEND_FAILURES))
@@ -124,6 +125,7 @@ class InferenceNode(Node):
         self._offload.create_service(Trigger, "~/flush", self._on_flush)
         self.create_timer(0.05, self._on_pairing_timer, clock=steady_clock())
         self.create_timer(1.0, lambda: self._status.publish(diagnostics=True), clock=steady_clock())
+        apply_live(self, INFERENCE_PARAMS)
         every = f"{p['keyframe_every']} images" if p["keyframe_every"] else f"{p['keyframe_interval_s']} s"
         self.get_logger().info(
             f"backend {p['backend']}, chunks of {p['chunk_size']} keyframes (overlap {p['overlap']}), "
@@ -132,6 +134,7 @@ class InferenceNode(Node):
 
     # ------------------------------------------------------------------ executor thread
     def _on_image(self, msg) -> None:
+        self._camera_frame = msg.header.frame_id
         with self._lock:
             self._inputs.image(msg)
             self._queue_released()
@@ -213,6 +216,7 @@ class InferenceNode(Node):
 
     def _publish(self, preds: list[ChunkPrediction]) -> None:
         for pred in preds:
+            pred.info.setdefault("camera_frame_id", self._camera_frame)  # for the mapper's TF
             self._chunks.publish(pred)
             with self._lock:
                 self.counters.add(InferenceCounter.LOOP_CHUNKS_PUBLISHED if pred.kind == "loop"
@@ -267,7 +271,7 @@ def main(argv=None) -> int:
     # The worker thread holds the GIL for long stretches; hand it to the executor thread more
     # often (default 5 ms) so that input callbacks keep up with a 100-500 Hz IMU.
     sys.setswitchinterval(0.0005)
-    return spin_node(InferenceNode, argv, TUM_REMAPS)
+    return spin_node(InferenceNode, argv, TUM_INPUTS)
 
 
 if __name__ == "__main__":

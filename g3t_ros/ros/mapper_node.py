@@ -1,16 +1,17 @@
 """ROS 2 mapper_node: pointmap chunks in, a gravity-aligned (z-up) map, path and pose out.
 
-Subscribes to ``/g3t/chunk/points``, ``/g3t/chunk/poses`` and ``/g3t/chunk/info`` (reliable) and
+Topic names are relative (``g3t_ros.ros.topics``): ``/g3t/...`` at the root namespace, moved by
+``-r __ns:=/robot1``.  Subscribes to ``g3t/chunk/points``, ``g3t/chunk/poses`` and ``g3t/chunk/info`` (reliable) and
 pairs the three parts of a chunk by chunk id and first stamp (their shared header;
 g3t_ros.ros.chunk_parts).  Complete chunks go into a bounded queue (when full the oldest is
 dropped, ``chunks_dropped``); a worker thread (g3t_ros.ros.worker) runs
 ``g3t_ros.mapping.mapper.Mapper`` (alignment to every chunk sharing frames, pose graph, map
 assembly) and publishes (g3t_ros.ros.outputs)
 
-* ``/g3t/map``  PointCloud2 x, y, z, rgb in ``map_frame_id`` (z-up), RELIABLE + TRANSIENT_LOCAL;
-* ``/g3t/path`` nav_msgs/Path of every keyframe's optimised camera pose, latched;
-* ``/g3t/pose`` PoseStamped, the newest keyframe's camera pose;
-* ``/g3t/mapper/status`` std_msgs/String JSON counters, and ``/diagnostics`` (g3t_ros.ros.status).
+* ``g3t/map``  PointCloud2 x, y, z, rgb in ``frame_prefix`` + ``map_frame_id`` (z-up), RELIABLE + TRANSIENT_LOCAL;
+* ``g3t/path`` nav_msgs/Path of every keyframe's optimised camera pose, latched;
+* ``g3t/pose`` PoseStamped, the newest keyframe's camera pose;
+* ``g3t/mapper/status`` std_msgs/String JSON counters, and ``/diagnostics`` (g3t_ros.ros.status).
 
 Services (std_srvs/Trigger): ``~/reset`` (empty map), ``~/save_map`` (waits until queued chunks
 are mapped, runs a final batch optimisation, then writes map.ply, trajectory.txt (TUM format,
@@ -43,13 +44,14 @@ from g3t_ros.ros.chunk_parts import ChunkParts
 from g3t_ros.ros.convert import chunk_from_messages
 from g3t_ros.ros.counters import Counts, MapperCounter, NodeCounter
 from g3t_ros.ros.map_state import MapState
-from g3t_ros.ros.outputs import CHUNK_TOPICS, MapOutput
-from g3t_ros.ros.params import MAPPER_PARAMS, config_of, declare
+from g3t_ros.ros.outputs import MapOutput
+from g3t_ros.ros.params import MAPPER_PARAMS, apply_live, config_of, declare
 from g3t_ros.ros.runtime import ServiceOffload, reliable_qos, spin_node, steady_clock, subscription_events
 from g3t_ros.ros.status import StatusReporter
+from g3t_ros.ros.tf import MapTf
+from g3t_ros.ros.topics import CHUNK_TOPICS, MAPPER_STATUS
 from g3t_ros.ros.worker import Worker
 
-STATUS_TOPIC = "/g3t/mapper/status"
 DRAIN_TIMEOUT_S = 120.0  # longest ~/save_map and ~/reset wait for the queued chunks
 PART_TYPES = {"points": PointCloud2, "poses": Path, "info": String}
 
@@ -69,8 +71,10 @@ class MapperNode(Node):
         self._map = MapState(mapper_config(p), p["state_dir"], p["resume"], p["snapshot_every"],
                              self._on_state_write_error)
         self._parts = ChunkParts(self._skip, p["pairing_timeout_s"])
-        self._output = MapOutput(self, p["map_frame_id"])
-        self._status = StatusReporter(self, STATUS_TOPIC, "g3t_ros: mapper_node", self.status,
+        self._output = MapOutput(self, p["frame_prefix"] + p["map_frame_id"])
+        self._tf = MapTf(self, p["frame_prefix"] + p["map_frame_id"], p["odom_frame"])
+        self._camera_frame = ""  # the images' frame id, as the newest chunk's info names it
+        self._status = StatusReporter(self, MAPPER_STATUS, "g3t_ros: mapper_node", self.status,
                                       lambda s: f"{s[MapperCounter.CHUNKS_MAPPED]} chunks mapped",
                                       warn_when=(MapperCounter.CHUNKS_DROPPED, MapperCounter.CHUNKS_INVALID,
                                                  NodeCounter.WORKER_ERRORS))
@@ -87,6 +91,7 @@ class MapperNode(Node):
         self._offload.create_service(Trigger, "~/reset", self._on_reset)
         self._offload.create_service(Trigger, "~/save_map", self._on_save)
         self.create_timer(1.0, self._on_timer, clock=steady_clock())
+        apply_live(self, MAPPER_PARAMS)
         self.get_logger().info(f"mode {p['mode']}, voxel {p['voxel_size']}, map frame {p['map_frame_id']}, "
                                f"saving to {pathlib.Path(p['save_dir']).resolve()}")
         self._log_recovery()
@@ -161,6 +166,7 @@ class MapperNode(Node):
         if not report.accepted:
             self.get_logger().warning(f"chunk {pred.chunk_id} not mapped: {report}")
             return
+        self._camera_frame = str(pred.info.get("camera_frame_id", self._camera_frame))
         self._publish_path()
         if mapped % self.p["map_every"] == 0 or pred.kind == "loop":
             self._publish_map()
@@ -171,7 +177,10 @@ class MapperNode(Node):
             self.counters.add(NodeCounter.WORKER_ERRORS)
 
     def _publish_path(self) -> None:
-        self._output.publish_path(self._map.trajectory(), self._map.newest_stamp)
+        trajectory = self._map.trajectory()
+        self._output.publish_path(trajectory, self._map.newest_stamp)
+        if len(trajectory):
+            self._tf.publish(trajectory.T_world_cam[-1], int(trajectory.stamps_ns[-1]), self._camera_frame)
 
     def _publish_map(self) -> None:
         self._output.publish_map(*self._map.map_cloud(), self._map.newest_stamp)

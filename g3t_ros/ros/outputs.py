@@ -1,13 +1,15 @@
 """The nodes' data topics (messages built by g3t_ros.ros.convert; stamps are int nanoseconds).
 
-Inference node (``ChunkOutput``): ``/g3t/chunk/info``, ``/g3t/chunk/poses``, ``/g3t/chunk/points``,
+Names relative to the node's namespace (``g3t_ros.ros.topics``; ``/g3t/...`` at the root).
+
+Inference node (``ChunkOutput``): ``g3t/chunk/info``, ``g3t/chunk/poses``, ``g3t/chunk/points``,
 RELIABLE + TRANSIENT_LOCAL with the newest ``history`` chunks kept for subscribers that join late
-(a mapper or recorder started later, or restarted); ``/g3t/camera_to_gravity``, one PoseStamped
+(a mapper or recorder started later, or restarted); ``g3t/camera_to_gravity``, one PoseStamped
 per sequential keyframe (orientation = R_grav_cam, stamp = source image stamp, each stamp once
 and increasing).
 
-Mapper node (``MapOutput``): ``/g3t/map`` (PointCloud2 x, y, z, rgb) and ``/g3t/path`` (every
-keyframe's camera pose), both latched, and ``/g3t/pose`` (the newest keyframe's), in
+Mapper node (``MapOutput``): ``g3t/map`` (PointCloud2 x, y, z, rgb) and ``g3t/path`` (every
+keyframe's camera pose), both latched, and ``g3t/pose`` (the newest keyframe's), in
 ``frame_id`` (z-up).
 """
 from __future__ import annotations
@@ -23,28 +25,28 @@ from g3t_ros.chunk import ChunkPrediction
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.ros import convert
 from g3t_ros.ros.runtime import publisher_events, reliable_qos
-
-CHUNK_TOPICS = {"points": "/g3t/chunk/points", "poses": "/g3t/chunk/poses", "info": "/g3t/chunk/info"}
-GRAVITY_TOPIC = "/g3t/camera_to_gravity"
+from g3t_ros.ros.topics import CAMERA_TO_GRAVITY, CHUNK_TOPICS, MAP, PATH, POSE
 
 
 class ChunkOutput:
-    def __init__(self, node: Node, history: int, stride: int, gravity_frame_id: str):
-        self._stride, self._gravity_frame_id = stride, gravity_frame_id
+    def __init__(self, node: Node, history: int, stride: int, gravity_frame_id: str, frame_prefix: str = ""):
+        """``frame_prefix`` goes before the chunk frames' names (``<prefix>g3t_chunk_<id>``);
+        ``gravity_frame_id`` is used as given (the node prefixes it too)."""
+        self._stride, self._gravity_frame_id, self._frame_prefix = stride, gravity_frame_id, frame_prefix
         chunk_qos, events = reliable_qos(history, latched=True), publisher_events()
         self._points = node.create_publisher(PointCloud2, CHUNK_TOPICS["points"], chunk_qos,
                                              event_callbacks=events)
         self._poses = node.create_publisher(Path, CHUNK_TOPICS["poses"], chunk_qos, event_callbacks=events)
         self._info = node.create_publisher(String, CHUNK_TOPICS["info"], chunk_qos, event_callbacks=events)
-        self._gravity = node.create_publisher(PoseStamped, GRAVITY_TOPIC, reliable_qos(100),
+        self._gravity = node.create_publisher(PoseStamped, CAMERA_TO_GRAVITY, reliable_qos(100),
                                               event_callbacks=events)
         self._newest_gravity_stamp = -1
 
     def publish(self, pred: ChunkPrediction) -> None:
         """The chunk's three messages (info first), then its keyframes' gravity if sequential."""
         self._info.publish(convert.chunk_info_msg(pred, self._stride))
-        self._poses.publish(convert.chunk_poses_msg(pred))
-        self._points.publish(convert.chunk_cloud_msg(pred, self._stride))
+        self._poses.publish(convert.chunk_poses_msg(pred, self._frame_prefix))
+        self._points.publish(convert.chunk_cloud_msg(pred, self._stride, self._frame_prefix))
         if pred.kind != "sequential":
             return
         for stamp, R in zip(pred.stamps, pred.R_grav_cam):
@@ -57,9 +59,9 @@ class MapOutput:
     def __init__(self, node: Node, frame_id: str):
         self._frame_id, events = frame_id, publisher_events()
         latched = reliable_qos(1, latched=True)
-        self._map = node.create_publisher(PointCloud2, "/g3t/map", latched, event_callbacks=events)
-        self._path = node.create_publisher(Path, "/g3t/path", latched, event_callbacks=events)
-        self._pose = node.create_publisher(PoseStamped, "/g3t/pose", reliable_qos(10), event_callbacks=events)
+        self._map = node.create_publisher(PointCloud2, MAP, latched, event_callbacks=events)
+        self._path = node.create_publisher(Path, PATH, latched, event_callbacks=events)
+        self._pose = node.create_publisher(PoseStamped, POSE, reliable_qos(10), event_callbacks=events)
 
     def publish_map(self, xyz: np.ndarray, rgb: np.ndarray, stamp_ns: int) -> None:
         """(M, 3) float32 map points, (M, 3) uint8 colours; header stamp ``stamp_ns``."""

@@ -14,11 +14,11 @@ import json
 import pathlib
 import textwrap
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import yaml
 
-from g3t_ros.backends.choice import BackendChoice
+from g3t_ros.backends.choice import BackendChoice, backend_params_problems
 from g3t_ros.inference.pipeline import PipelineConfig
 from g3t_ros.mapping.config import MapperConfig
 from g3t_ros.settings import (
@@ -40,6 +40,10 @@ INFERENCE_NODE, MAPPER_NODE = "inference_node", "mapper_node"
 # Chunks arrive strided by the inference node's transport_stride (4): aligning on every received
 # pixel uses the pixels the offline mapper's align_stride 4 uses.
 MAPPER_NODE_OVERRIDES = {"align_stride": 1}
+
+
+FRAME_PREFIX_DOC = ("Put before every frame id the node publishes (e.g. robot1/ gives robot1/map and "
+                    "robot1/g3t_chunk_<id>), for several robots in one TF tree; empty: none.")
 
 
 class ParameterError(ValueError):
@@ -79,7 +83,7 @@ class InferenceNodeOptions:
     flush_quiet_s: float = setting(0.3, "`~/flush` first waits until no input arrived for this many seconds (at "
                                    "most pairing_timeout_s), so that messages still in flight complete the pending "
                                    "images; 0 = flush at once (a caller that knows every message arrived, as "
-                                   "`g3t replay` does).", non_negative)
+                                   "`g3t replay` does).", non_negative, live=True)
     intrinsics: list = setting([0.0, 0.0, 0.0, 0.0], "Colour camera [fx, fy, cx, cy] in pixels (pinhole); all "
                                "zeros = from `camera` or `camera_info`.", _intrinsics)
     require_intrinsics: bool = setting(True, "Skip (and count) images while no intrinsics are known.")
@@ -87,7 +91,9 @@ class InferenceNodeOptions:
                               "the oldest queued keyframe is dropped and counted.", at_least(1))
     transport_stride: int = setting(4, "Publish every n-th pixel (rows and columns) of the chunk pointmaps.",
                                     at_least(1))
-    gravity_frame_id: str = setting("g3t_gravity", "header.frame_id of /g3t/camera_to_gravity.", non_empty)
+    gravity_frame_id: str = setting("g3t_gravity", "header.frame_id of g3t/camera_to_gravity (after frame_prefix).",
+                                    non_empty)
+    frame_prefix: str = setting("", FRAME_PREFIX_DOC)
     chunk_history: int = setting(20, "Chunks kept by the RELIABLE + TRANSIENT_LOCAL chunk publishers and sent "
                                  "again to a subscriber that (re)joins, e.g. a restarted mapper (about 9.6 MB each "
                                  "for 25 frames of 640x480 at transport_stride 4).", at_least(1))
@@ -103,11 +109,16 @@ class InferenceNodeOptions:
 class MapperNodeOptions:
     """The mapper node's own options: outputs, queueing, crash-safe state."""
 
-    map_frame_id: str = setting("map", "frame_id of /g3t/map, /g3t/path and /g3t/pose (z-up).", non_empty)
-    save_dir: str = setting("g3t_map", "Directory that ~/save_map writes map.ply, trajectory.txt, chunks.json and "
-                            "the mapper state (state/) to.", non_empty)
-    map_every: int = setting(1, "Publish /g3t/map after every n-th mapped chunk (and after every loop chunk).",
-                             at_least(1))
+    map_frame_id: str = setting("map", "frame_id of g3t/map, g3t/path, g3t/pose and g3t/grid (z-up; after "
+                                "frame_prefix).", non_empty)
+    odom_frame: str = setting("", "Where tf2 exists (a ROS 2 workspace): the robot's odometry frame; when the "
+                              "camera's frame (the images' header.frame_id) is known in TF under it, the mapper "
+                              "broadcasts map -> odom. Empty, or without that TF: map -> the camera's frame.")
+    frame_prefix: str = setting("", FRAME_PREFIX_DOC)
+    save_dir: str = setting("g3t_map", "Directory that ~/save_map writes map.ply, trajectory.txt, chunks.json, "
+                            "map.pgm / map.yaml and the mapper state (state/) to.", non_empty, live=True)
+    map_every: int = setting(1, "Publish g3t/map after every n-th mapped chunk (and after every loop chunk).",
+                             at_least(1), live=True)
     queue_size: int = setting(100, "Bounded queue of received chunks waiting for the mapper; when full the oldest "
                               "is dropped and counted.", at_least(1))
     pairing_timeout_s: float = setting(10.0, "Seconds a chunk's points / poses / info wait for the other parts "
@@ -145,7 +156,10 @@ def defaults(specs: tuple[Setting, ...]) -> dict[str, Any]:
 
 
 def declare(node, specs: tuple[Setting, ...]) -> dict[str, Any]:
-    """Declare ``specs`` on ``node`` (with descriptions), read and validate them.
+    """Declare ``specs`` on ``node`` (with descriptions; read-only unless the setting is ``live``,
+    so that ``ros2 param set`` on one fails instead of silently changing nothing), read and
+    validate them (each one's check, then the checks across parameters, such as
+    ``backend_params`` against the backend's options).
 
     Returns {name: value}; raises ParameterError listing every invalid value."""
     from rcl_interfaces.msg import ParameterDescriptor
@@ -153,45 +167,97 @@ def declare(node, specs: tuple[Setting, ...]) -> dict[str, Any]:
 
     values, bad = {}, []
     for s in specs:
+        descriptor = ParameterDescriptor(description=s.doc, read_only=not s.live)
         try:
-            node.declare_parameter(s.name, s.default, ParameterDescriptor(description=s.doc))
+            node.declare_parameter(s.name, s.default, descriptor)
         except ParameterException as exc:  # wrong type given on the command line or in YAML
             bad.append(f"{s.name}: {exc}")
             values[s.name] = s.default
             continue
         value = node.get_parameter(s.name).value
         values[s.name] = list(value) if isinstance(s.default, list) else value
-    bad += problems(specs, values)
+    bad += problems(specs, values) + backend_params_problems(values)
     if bad:
         raise ParameterError(f"invalid parameters of {node.get_name()}: " + "; ".join(bad))
     return values
+
+
+def apply_live(node, specs: tuple[Setting, ...], then: Callable[[str], None] | None = None) -> None:
+    """Let a running ``node`` take new values of its ``live`` settings: a set-parameters callback
+    (call after ``declare``) checks every value of the request first and refuses the whole
+    request with the reasons when one is bad; otherwise each value goes into ``node.p`` (the
+    node's parameter dict, which is read where a value is used), is logged, and ``then(name)``
+    runs (on the executor thread).  Read-only parameters are refused by rclpy itself."""
+    from rcl_interfaces.msg import SetParametersResult
+
+    live = {s.name: s for s in specs if s.live}
+
+    def on_set(parameters) -> SetParametersResult:
+        requested = [(live[p.name], list(p.value) if isinstance(live[p.name].default, list) else p.value)
+                     for p in parameters if p.name in live]
+        bad = [f"{s.name}={value!r} {problem}" for s, value in requested if (problem := s.problem(value))]
+        if bad:
+            return SetParametersResult(successful=False, reason="; ".join(bad))
+        for s, value in requested:
+            node.p[s.name] = value
+            node.get_logger().info(f"{s.name} set to {value!r}")
+            if then is not None:
+                then(s.name)
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(on_set)
 
 
 # -- parameter files ---------------------------------------------------------------------------
 YAML_HEADER = """\
 # Parameters of the g3t_ros nodes with their defaults (ros2 run ... --ros-args --params-file config/g3t.yaml;
 # also g3t map / g3t replay --params-file).  Generated by `g3t params` from the declarations in the code
-# (g3t_ros.settings); `ros2 param describe` shows the same descriptions.  The inputs of inference_node are
-# the relative topics image, depth, camera_info and imu (TUM names by default; remap with
-# -r image:=/my/camera/image_raw).
+# (g3t_ros.settings); `ros2 param describe` shows the same descriptions.  The sections apply to the nodes
+# in any namespace (-r __ns:=/robot1).  Parameters are read-only once a node runs, except those marked live.
+# The inputs of inference_node are the relative topics image, depth, camera_info and imu (TUM names by
+# default; remap with -r image:=/my/camera/image_raw).  Backend options: the section of the chosen backend
+# (rgbd, g3t or vggt); backend_params (JSON) overrides them.
 """
 
 
 def render_yaml() -> str:
-    """Both nodes' parameters with their defaults and descriptions, as a ROS 2 parameter file."""
+    """Both nodes' parameters with their defaults and descriptions, as a ROS 2 parameter file:
+    sections ``/**/inference_node`` and ``/**/mapper_node``, which apply in any namespace (a plain
+    ``inference_node:`` key applies at the root namespace only), dotted names (``rgbd.*``) as
+    nested sections, the live ones marked."""
     lines = [YAML_HEADER.rstrip("\n")]
     for node, specs in NODE_PARAMS.items():
-        lines += [f"{node}:", "  ros__parameters:"]
+        lines += [f"/**/{node}:", "  ros__parameters:"]
+        section = ""
         for s in specs:
-            lines += textwrap.wrap(s.doc, 108, initial_indent="    # ", subsequent_indent="    # ")
-            lines.append(f"    {s.name}: {json.dumps(s.default)}")
+            group, _, name = s.name.rpartition(".")
+            indent = "      " if group else "    "
+            if group != section:
+                section = group
+                if group:
+                    lines.append(f"    {group}:")
+            doc = s.doc + (" [live: may be set while the node runs]" if s.live else "")
+            lines += textwrap.wrap(doc, 110 - len(indent), initial_indent=f"{indent}# ",
+                                   subsequent_indent=f"{indent}# ")
+            lines.append(f"{indent}{name}: {json.dumps(s.default)}")
     return "\n".join(lines) + "\n"
+
+
+def flat_parameters(values: dict, prefix: str = "") -> dict[str, Any]:
+    """A ros__parameters mapping with nested sections as dotted names (``rgbd: {dense: x}`` is
+    ``rgbd.dense``, as ROS 2 reads it)."""
+    out = {}
+    for key, value in values.items():
+        name = f"{prefix}{key}"
+        out.update(flat_parameters(value, f"{name}.") if isinstance(value, dict) else {name: value})
+    return out
 
 
 def read_params_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
     """{node name: {parameter: value}} of a ROS 2 parameter file for the g3t_ros nodes (sections
-    ``inference_node`` / ``/inference_node``, ``mapper_node``, and ``/**`` for both); unknown
-    parameter names raise ParameterError naming them."""
+    named by the node, in any namespace: ``inference_node``, ``/inference_node``,
+    ``/**/inference_node``, ``/robot1/inference_node``; ``/**`` for both); unknown parameter
+    names raise ParameterError naming them."""
     try:
         doc = yaml.safe_load(pathlib.Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as exc:
@@ -200,11 +266,12 @@ def read_params_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
         raise ParameterError(f"{path}: not a ROS 2 parameter file (a mapping of node names)")
     out: dict[str, dict[str, Any]] = {node: {} for node in NODE_PARAMS}
     for key, section in doc.items():
-        name = str(key).lstrip("/")
+        name = str(key).rstrip("/").rpartition("/")[2]
         targets = list(NODE_PARAMS) if name in ("**", "*") else [name] if name in NODE_PARAMS else []
         values = (section or {}).get("ros__parameters", {}) if isinstance(section, dict) else None
         if not isinstance(values, dict):
             raise ParameterError(f"{path}: section {key!r} has no ros__parameters mapping")
+        values = flat_parameters(values)
         for node in targets:
             known = {s.name for s in NODE_PARAMS[node]}
             unknown = sorted(set(values) - known) if name not in ("**", "*") else []

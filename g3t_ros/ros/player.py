@@ -10,9 +10,14 @@ ROS 1 ``tf/tfMessage``) are skipped and reported (and are an error when asked fo
 ``/clock`` (rosgraph_msgs/Clock, 40 Hz of bag time) carries the bag time, so nodes with
 ``use_sim_time`` follow the bag; ``g3t play`` publishes it only with ``--clock``, as ros2 bag play.
 
+Names: a bag's topics are published relative to the player node's namespace (``/imu`` as ``imu``),
+so ``--ros-args -r __ns:=/robot1`` plays the bag into ``/robot1/imu`` and so on, beside the
+nodes started in that namespace; at the root namespace they keep their recorded names.
+``/clock`` stays absolute.  Topics are selected and named by their recorded names.
+
 Pacing: ``rate`` > 0 plays at that multiple of real time; ``rate`` == 0 plays as fast as the
 inference node keeps up without dropping: before each colour image the player waits until the
-node (its ``/g3t/status``) has received every message of the paced topics (``received_keys``:
+node (its ``g3t/status``) has received every message of the paced topics (``received_keys``:
 topic -> status counter; default the colour topic) sent before the image ``max_lag`` images
 back, and holds at most ``max_queue`` keyframes in its queue.  Publishers (``qos``): ``lossless``
 (default) RELIABLE + KEEP_ALL, which serves reliable and best-effort subscribers alike and never
@@ -32,6 +37,7 @@ from dataclasses import dataclass, field
 
 from g3t_ros.io.bag_layout import ROS1, ROS2, TUM_TOPICS, typestore
 from g3t_ros.io.bag_selection import BagSelection
+from g3t_ros.ros.topics import INFERENCE_STATUS
 
 # publish /clock at most every 25 ms of bag time (40 Hz, as ros2 bag play): every clock message
 # costs each use_sim_time node an executor cycle
@@ -73,7 +79,7 @@ class BagPlayer:
     (Ctrl-C)."""
 
     def __init__(self, node, bag: str | pathlib.Path | BagSelection, *, rate: float = 1.0,
-                 image_topic: str = TUM_TOPICS.rgb, status_topic: str = "/g3t/status", publish_clock: bool = True,
+                 image_topic: str = TUM_TOPICS.rgb, status_topic: str = INFERENCE_STATUS, publish_clock: bool = True,
                  max_lag: int = 15, max_queue: int = 8, received_keys: dict[str, str] | None = None,
                  loop: bool = False, qos: str = "lossless"):
         if float(rate) < 0:
@@ -114,7 +120,8 @@ class BagPlayer:
             if cls is None or conn.msgtype not in self._ros2_store.fielddefs:
                 self.stats.skipped_topics[conn.topic] = f"type {conn.msgtype} has no ROS 2 Python message installed"
                 continue
-            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic, topic_qos, event_callbacks=events)
+            self._publishers[conn.topic] = node.create_publisher(cls, conn.topic.lstrip("/"), topic_qos,
+                                                                 event_callbacks=events)
         asked = [t for t in self.selection.requested_topics or () if t in self.stats.skipped_topics]
         if asked:
             raise ValueError(f"cannot play {asked[0]}: {self.stats.skipped_topics[asked[0]]}")
@@ -122,7 +129,7 @@ class BagPlayer:
                            if publish_clock else None)
         self._status: dict = {}
         self._status_time = 0.0
-        # paced topics -> the /g3t/status counter of messages the inference node received on them
+        # paced topics -> the g3t/status counter of messages the inference node received on them
         self.received_keys = {t: k for t, k in (received_keys or {image_topic: "images_received"}).items()
                               if t in self._publishers}
         self._sent_at_image: deque[dict] = deque(maxlen=max(1, max_lag))

@@ -1,7 +1,8 @@
-"""Records every ``/g3t/*`` topic (as discovered) to a ROS 2 bag in MCAP storage (rosbags writer).
+"""Records every ``g3t/*`` topic of its node's namespace (as discovered; ``/g3t/*`` at the root) to
+a ROS 2 bag in MCAP storage (rosbags writer), under the resolved names.
 
-Messages are stored as received (raw CDR, no deserialisation).  Latched topics (``/g3t/map``,
-``/g3t/path``, the chunk topics) are subscribed RELIABLE + TRANSIENT_LOCAL so what they hold is
+Messages are stored as received (raw CDR, no deserialisation).  Latched topics (``g3t/map``,
+``g3t/path``, ``g3t/grid``, the chunk topics) are subscribed RELIABLE + TRANSIENT_LOCAL so what they hold is
 recorded even if it was published before the recorder saw the topic.  The log time of each message is
 ``now_ns()`` (the replay passes the player's bag time, so the recording lines up with the input
 bag in Foxglove).
@@ -13,26 +14,22 @@ import threading
 import time
 from typing import Callable
 
-LATCHED = ("/g3t/map", "/g3t/path", "/g3t/chunk/points", "/g3t/chunk/poses", "/g3t/chunk/info")
-# The topic contract: subscribed at once (not only when discovered), so nothing published after
-# the recorder starts can be missed while discovery catches up.
-CONTRACT_TOPICS = {
-    "/g3t/chunk/points": "sensor_msgs/msg/PointCloud2", "/g3t/chunk/poses": "nav_msgs/msg/Path",
-    "/g3t/chunk/info": "std_msgs/msg/String", "/g3t/camera_to_gravity": "geometry_msgs/msg/PoseStamped",
-    "/g3t/map": "sensor_msgs/msg/PointCloud2", "/g3t/path": "nav_msgs/msg/Path",
-    "/g3t/pose": "geometry_msgs/msg/PoseStamped", "/g3t/status": "std_msgs/msg/String",
-    "/g3t/mapper/status": "std_msgs/msg/String",
-}
+from g3t_ros.ros.topics import CONTRACT, LATCHED, PREFIX
 
 
 class TopicRecorder:
-    def __init__(self, node, out: str | pathlib.Path, prefix: str = "/g3t/",
+    """The contract's topics are subscribed at once (not only when discovered), so nothing
+    published after the recorder starts can be missed while discovery catches up; ``counts`` and
+    the bag's connections are keyed by resolved names (``/g3t/map``)."""
+
+    def __init__(self, node, out: str | pathlib.Path, prefix: str = PREFIX,
                  now_ns: Callable[[], int] | None = None):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         from g3t_ros.io.bag_layout import ROS2, typestore
 
-        self.node, self.prefix = node, prefix
+        self.node, self.prefix = node, node.resolve_topic_name(prefix.rstrip("/")) + "/"
+        self._latched = {node.resolve_topic_name(t) for t in LATCHED}
         self.path = pathlib.Path(out)
         self._store = typestore(ROS2)
         self._now_ns = now_ns or time.time_ns
@@ -43,8 +40,9 @@ class TopicRecorder:
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, str] = {}
         self._closed = False
-        for topic, msgtype in CONTRACT_TOPICS.items():
-            if topic.startswith(prefix):
+        for topic, msgtype in CONTRACT.items():
+            topic = node.resolve_topic_name(topic)
+            if topic.startswith(self.prefix):
                 self._subscribe(topic, msgtype)
         self._timer = node.create_timer(0.2, self.discover)
 
@@ -67,7 +65,7 @@ class TopicRecorder:
                 return
             self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
             self.counts[topic] = 0
-        qos = reliable_qos(10, latched=True) if topic in LATCHED else reliable_qos(100)
+        qos = reliable_qos(10, latched=True) if topic in self._latched else reliable_qos(100)
         self.node.create_subscription(cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True,
                                       event_callbacks=subscription_events())
 

@@ -39,7 +39,7 @@ def node_command(node: str, params: dict, params_file: str | pathlib.Path | None
         if isinstance(value, bool):
             text = "true" if value else "false"
         elif isinstance(value, (list, tuple)):
-            text = "[" + ",".join(repr(float(v)) for v in value) + "]"
+            text = "[" + ",".join(repr(v if isinstance(v, int) else float(v)) for v in value) + "]"
         elif isinstance(value, str):
             text = "'" + value.replace("'", "''") + "'"  # a YAML string, whatever it looks like
         else:
@@ -126,9 +126,8 @@ class _Watch:
     def __init__(self, node):
         from std_msgs.msg import String
 
-        from g3t_ros.ros.inference_node import STATUS_TOPIC as INFERENCE_STATUS
-        from g3t_ros.ros.mapper_node import STATUS_TOPIC as MAPPER_STATUS
         from g3t_ros.ros.runtime import reliable_qos, subscription_events
+        from g3t_ros.ros.topics import INFERENCE_STATUS, MAPPER_STATUS
 
         self.inference: dict = {}
         self.mapper: dict = {}
@@ -190,7 +189,6 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
     from g3t_ros.io.cameras import camera_spec_of_source
     from g3t_ros.io.trajectory import read_tum_trajectory, write_tum_trajectory
     from g3t_ros.ros.dds_profile import use_default_profile
-    from g3t_ros.ros.inference_node import TUM_REMAPS
     from g3t_ros.ros.params import (
         INFERENCE_NODE,
         INFERENCE_PARAMS,
@@ -204,6 +202,7 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
     from g3t_ros.ros.player import BagPlayer
     from g3t_ros.ros.recorder import TopicRecorder
     from g3t_ros.ros.runtime import BackgroundSpinner
+    from g3t_ros.ros.topics import CHUNK_INFO, CHUNK_POINTS, CHUNK_POSES, FLUSH, MAP, SAVE_MAP, TUM_BAG_TOPICS
 
     bag, out = pathlib.Path(bag), pathlib.Path(out)
     clash = [name for name in OUTPUTS if (out / name).exists()]
@@ -235,18 +234,19 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
     try:
         if on_started is not None:
             on_started(out / "logs")
-        received = {TUM_REMAPS["image"]: "images_received", TUM_REMAPS["depth"]: "depth_received",
-                    TUM_REMAPS["imu"]: "imu_received"}
+        received = {TUM_BAG_TOPICS["image"]: "images_received", TUM_BAG_TOPICS["depth"]: "depth_received",
+                    TUM_BAG_TOPICS["imu"]: "imu_received"}
         player = BagPlayer(node, bag, rate=rate, image_topic=TUM_TOPICS.rgb, received_keys=received)
         for topic, reason in player.stats.skipped_topics.items():
             log(f"  not replayed: {topic} ({reason}; ground truth is read from the bag file directly)"
             if topic == TUM_TOPICS.tf else f"  not replayed: {topic} ({reason})")
         watch = _Watch(node)
         recorder = TopicRecorder(node, out / "recording", now_ns=lambda: player.current_ns)
-        _wait_until(lambda: node.count_subscribers("/g3t/chunk/points") > 1 and watch.inference and watch.mapper
-                    and all(node.count_publishers(t) > 0 for t in ("/g3t/chunk/info", "/g3t/chunk/poses", "/g3t/map")),
+        map_topic = node.resolve_topic_name(MAP)
+        _wait_until(lambda: node.count_subscribers(CHUNK_POINTS) > 1 and watch.inference and watch.mapper
+                    and all(node.count_publishers(t) > 0 for t in (CHUNK_INFO, CHUNK_POSES, MAP)),
                     procs, 60, "the nodes to start")
-        inputs = [t for name, t in TUM_REMAPS.items() if t in player.topics
+        inputs = [t for name, t in TUM_BAG_TOPICS.items() if t in player.topics
                   and not (name == "camera_info" and (camera or any(intrinsics)))]  # not subscribed then
         player.wait_for_subscribers(inputs)
         log(f"replaying {bag.name} ({player.duration_s:.1f} s, topics {', '.join(inputs)}) "
@@ -274,15 +274,15 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
         except ReplayError:
             log(f"  warning: inference node received {({k: watch.inference.get(k) for k in sent})} of {sent}")
         phases = {"play": time.monotonic() - play_started}
-        flushed = json.loads(_call(node, "/inference_node/flush", procs, 300, watch))
+        flushed = json.loads(_call(node, FLUSH, procs, 300, watch))
         phases["flush"] = time.monotonic() - play_started - sum(phases.values())
         total = flushed["chunks_published"] + flushed["loop_chunks_published"]
         # every chunk complete at the mapper (not just some of its parts) before the map is saved
         _wait_until(lambda: watch.mapper.get("chunks_received", 0) >= total,
                     procs, 120, f"the mapper to receive {total} chunks", watch.changed)
         phases["mapper_catch_up"] = time.monotonic() - play_started - sum(phases.values())
-        maps_before = recorder.counts.get("/g3t/map", 0)
-        saved = _call(node, "/mapper_node/save_map", procs, 600, watch)
+        maps_before = recorder.counts.get(map_topic, 0)
+        saved = _call(node, SAVE_MAP, procs, 600, watch)
         end_to_end_s = time.monotonic() - play_started
         cpu_at_end = cpu_snapshot(procs)
         phases["save_map"] = end_to_end_s - sum(phases.values())
@@ -290,13 +290,13 @@ def replay(bag, out, *, inference_params: dict | None = None, mapper_params: dic
                     procs, 30, "the mapper's final status")
         # the map save_map publishes (the saved one) is the last the recording holds: wait until a
         # map newer than the call has arrived and no other follows
-        _wait_until(lambda: recorder.counts.get("/g3t/map", 0) > maps_before, procs, 30,
+        _wait_until(lambda: recorder.counts.get(map_topic, 0) > maps_before, procs, 30,
                     "the saved map to reach the recorder")
-        settled = [recorder.counts["/g3t/map"], time.monotonic()]
+        settled = [recorder.counts[map_topic], time.monotonic()]
 
         def map_settled() -> bool:
-            if recorder.counts["/g3t/map"] != settled[0]:
-                settled[:] = [recorder.counts["/g3t/map"], time.monotonic()]
+            if recorder.counts[map_topic] != settled[0]:
+                settled[:] = [recorder.counts[map_topic], time.monotonic()]
             return time.monotonic() - settled[1] > 0.5
 
         _wait_until(map_settled, procs, 30, "the recorded map to settle")
