@@ -160,7 +160,8 @@ def test_backend_values_layer_preset_then_declared_then_backend_params(tmp_path)
 
     fr1 = CAMERAS["freiburg1"]
     backend = BackendChoice(camera="freiburg1").make(fr1)
-    assert backend.rolling_shutter_s == fr1.rolling_shutter_s and backend.bundle_adjust and backend.R_cam_imu is not None
+    assert backend.rolling_shutter_s == fr1.rolling_shutter_s and backend.bundle_adjust
+    assert backend.R_cam_imu is not None
     args = build_parser().parse_args(["map", "seq", "--out", "o", "--camera", "freiburg1", "--rgbd.rolling-shutter-s",
                                       "0", "--rgbd.ransac-iters", "250", "--rgbd.dense-widths", "80", "160"])
     choice = configs(args, media=False)[0]
