@@ -1,21 +1,61 @@
 """The whole chain without ROS: frames through the inference pipeline into the mapper.
 
-``g3t map`` (g3t_ros.cli.map) and the accuracy benchmark run sequences through it; the ROS nodes
-run the same two components on either side of DDS.
+``g3t map`` (g3t_ros.cli.map) and the accuracy benchmark set a run up with ``set_up_mapping``
+and run it with ``map_sequence``; the ROS nodes run the same two components on either side of DDS.
 """
 from __future__ import annotations
 
+import pathlib
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
 import numpy as np
 
+from g3t_ros.backends.choice import BackendChoice
 from g3t_ros.eval.budget import ChunkPoses
 from g3t_ros.frame import Frame
-from g3t_ros.inference.pipeline import InferencePipeline
+from g3t_ros.inference.pipeline import InferencePipeline, PipelineConfig
+from g3t_ros.io.cameras import CameraPreset, camera_of_source
+from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.trajectory import Trajectory
+from g3t_ros.mapping.config import MapperConfig
 from g3t_ros.mapping.mapper import ChunkReport, Mapper
+
+MEDIA_KINDS = ("images", "video")  # colour-only sources: no camera.yaml or preset is looked up
+
+
+@dataclass
+class MappingSetup:
+    """A run as ``g3t map`` makes it: the source's frames (not read yet), the camera the backend
+    was given (None: from the frames' own intrinsics), the pipeline around the backend, the mapper."""
+
+    frames: Iterator[Frame]
+    camera: CameraPreset | None
+    pipeline: InferencePipeline
+    mapper: Mapper
+
+
+def is_media(source: str | pathlib.Path) -> bool:
+    """Whether ``source`` is an image folder or a video (raises SourceNotFoundError for neither
+    these nor a TUM folder or bag)."""
+    return source_kind(source) in MEDIA_KINDS
+
+
+def set_up_mapping(source: str | pathlib.Path, choice: BackendChoice | None = None,
+                   pipeline_config: PipelineConfig | None = None, mapper_config: MapperConfig | None = None,
+                   **open_options) -> MappingSetup:
+    """Open ``source`` and build its backend (``choice``, by default the declared one), pipeline and
+    mapper.  The camera is ``choice.camera`` when set, else the source's (its ``camera.yaml`` or the
+    preset its name names; none for image folders and videos).  ``open_options`` go to
+    ``open_sequence`` (e.g. ``every``).  Raises ValueError, TypeError (a keyword the backend does
+    not take), OSError (InputError) or BackendError."""
+    choice = choice or BackendChoice()
+    frames = open_sequence(source, **open_options)
+    camera = choice.camera_preset() or (None if is_media(source) else camera_of_source(source))
+    pipeline = InferencePipeline(choice.make(camera), pipeline_config or PipelineConfig())
+    return MappingSetup(frames, camera, pipeline, Mapper(mapper_config or MapperConfig()))
 
 
 @dataclass

@@ -69,31 +69,24 @@ def run(args: argparse.Namespace) -> int:
     from g3t_ros.allocator import release_free_heap
     from g3t_ros.backends import BackendError
     from g3t_ros.eval.budget import chunk_pose_metrics
-    from g3t_ros.inference.pipeline import InferencePipeline
-    from g3t_ros.io.cameras import camera_of_source
-    from g3t_ros.io.sources import open_sequence, source_kind
     from g3t_ros.io.trajectory import write_tum_trajectory
-    from g3t_ros.mapping.mapper import Mapper
-    from g3t_ros.offline import map_sequence
+    from g3t_ros.offline import is_media, map_sequence, set_up_mapping
 
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     out = pathlib.Path(args.out)
     try:
-        media = source_kind(args.sequence) in ("images", "video")
+        media = is_media(args.sequence)
         if args.every is not None and not media:
             raise ValueError("--every applies to image folders and videos (use --keyframe-every)")
-        choice, pipeline_config, mapper_config = configs(args, media)
-        frames = open_sequence(args.sequence, **({"every": args.every} if args.every is not None else {}))
-        camera = choice.camera_preset() or (None if media else camera_of_source(args.sequence))
-        backend = choice.make(camera)
-        pipeline = InferencePipeline(backend, pipeline_config)
-        mapper = Mapper(mapper_config)
+        setup = set_up_mapping(args.sequence, *configs(args, media),
+                               **({"every": args.every} if args.every is not None else {}))
     except (ValueError, TypeError, OSError, BackendError) as err:  # TypeError: a keyword the backend does not take
         print(f"g3t map: {err}", file=sys.stderr)
         return 2
+    camera, pipeline, mapper = setup.camera, setup.pipeline, setup.mapper
     if camera is not None:
         log.info("camera %s: %s", camera.name, camera.backend_params())
-    mapped = map_sequence(frames, pipeline, mapper, args.max_frames, after_each_chunk=release_free_heap)
+    mapped = map_sequence(setup.frames, pipeline, mapper, args.max_frames, after_each_chunk=release_free_heap)
     if not len(mapper.store):
         print("g3t map: no chunk was mapped (too few frames?)", file=sys.stderr)
         return 1
