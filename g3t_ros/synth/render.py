@@ -42,27 +42,32 @@ class Renderer:
         # corners of each box, (B, 8, 3), and the 12 edges as corner index pairs
         bits = np.array([[(i >> a) & 1 for a in range(3)] for i in range(8)])
         self._corners = np.where(bits[None], self._box_hi[:, None], self._box_lo[:, None])
-        self._edges = [(i, i | (1 << a)) for i in range(8) for a in range(3) if not i & (1 << a)]
+        self._edges = np.array([(i, i | (1 << a)) for i in range(8) for a in range(3) if not i & (1 << a)])
 
-    def _box_rect(self, b: int, R: np.ndarray, o: np.ndarray) -> tuple[int, int, int, int] | None:
-        """Image rectangle (r0, r1, c0, c1) covering box b, near-plane clipped; None if unseen."""
-        P = (self._corners[b] - o) @ R  # camera-frame corners (8, 3)
-        front = P[:, 2] > NEAR
-        if not front.any():
-            return None
-        pts = [P[front]]
-        for i, j in self._edges:
-            if front[i] != front[j]:
-                s = (NEAR - P[i, 2]) / (P[j, 2] - P[i, 2])
-                pts.append((P[i] + s * (P[j] - P[i]))[None])
-        Q = np.concatenate(pts)
-        u = self.K[0, 0] * Q[:, 0] / Q[:, 2] + self.K[0, 2]
-        v = self.K[1, 1] * Q[:, 1] / Q[:, 2] + self.K[1, 2]
-        c0, c1 = max(int(np.floor(u.min())), 0), min(int(np.ceil(u.max())) + 1, self.width)
-        r0, r1 = max(int(np.floor(v.min())), 0), min(int(np.ceil(v.max())) + 1, self.height)
-        if c0 >= c1 or r0 >= r1:
-            return None
-        return r0, r1, c0, c1
+    def _box_rects(self, R: np.ndarray, o: np.ndarray) -> list[list[tuple[int, int, int, int] | None]]:
+        """For each of N poses (R (N, 3, 3), o (N, 3)) and each box, the image rectangle
+        (r0, r1, c0, c1) covering the box, near-plane clipped; None if unseen."""
+        if not len(self.scene.boxes):
+            return [[] for _ in range(len(R))]
+        P = (self._corners[None] - o[:, None, None]) @ R[:, None]  # camera-frame corners (N, B, 8, 3)
+        front = P[..., 2] > NEAR
+        Pi, Pj = P[:, :, self._edges[:, 0]], P[:, :, self._edges[:, 1]]
+        crossing = front[..., self._edges[:, 0]] != front[..., self._edges[:, 1]]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (NEAR - Pi[..., 2]) / (Pj[..., 2] - Pi[..., 2])
+            Q = np.concatenate([P, Pi + s[..., None] * (Pj - Pi)], axis=2)  # corners, then edge cuts
+            u = self.K[0, 0] * Q[..., 0] / Q[..., 2] + self.K[0, 2]
+            v = self.K[1, 1] * Q[..., 1] / Q[..., 2] + self.K[1, 2]
+        kept = np.concatenate([front, crossing], axis=2)
+        with np.errstate(invalid="ignore"):  # unseen boxes: infinite bounds, dropped below
+            c0 = np.maximum(np.floor(np.where(kept, u, np.inf).min(axis=2)), 0)
+            c1 = np.minimum(np.ceil(np.where(kept, u, -np.inf).max(axis=2)) + 1, self.width)
+            r0 = np.maximum(np.floor(np.where(kept, v, np.inf).min(axis=2)), 0)
+            r1 = np.minimum(np.ceil(np.where(kept, v, -np.inf).max(axis=2)) + 1, self.height)
+            seen = front.any(axis=2) & (c0 < c1) & (r0 < r1)
+        bounds = np.where(seen[..., None], np.stack([r0, r1, c0, c1], axis=-1), 0).astype(np.int64).tolist()
+        return [[tuple(rect) if box_seen else None for rect, box_seen in zip(pose_bounds, pose_seen)]
+                for pose_bounds, pose_seen in zip(bounds, seen.tolist())]
 
     def render(self, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """View from camera-to-world pose (4, 4): rgb, depth (metres along the optical axis,
@@ -70,19 +75,34 @@ class Renderer:
 
         The image is cast in horizontal bands, one per thread (numpy and OpenCV release the GIL).
         """
-        T = np.asarray(T_world_cam, dtype=np.float64)
-        R, o = T[:3, :3], T[:3, 3]
-        rects = [self._box_rect(b, R, o) for b in range(len(self.scene.boxes))]
+        edges = np.linspace(0, self.height, self.threads + 1).astype(int)
+        return self.render_rows(np.repeat(np.asarray(T_world_cam, dtype=np.float64)[None], self.threads, 0), edges)
+
+    def render_rows(self, T_world_cam_bands: np.ndarray, edges) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As ``render``, with rows edges[k]:edges[k + 1] seen from pose T_world_cam_bands[k]
+        ((B, 4, 4); edges (B + 1,) increasing from 0 to the height): a rolling shutter's bands.
+        A band renders exactly as the same rows of ``render`` from its pose."""
+        T = np.asarray(T_world_cam_bands, dtype=np.float64).reshape(-1, 4, 4)
+        edges = np.asarray(edges).astype(int)
+        if edges.size != len(T) + 1 or edges[0] != 0 or edges[-1] != self.height or np.any(np.diff(edges) < 0):
+            raise ValueError(f"row band edges must rise from 0 to {self.height}, one more than the {len(T)} poses")
         out = (np.empty((self.height, self.width, 3), np.uint8), np.empty((self.height, self.width), np.float32),
                np.empty((self.height, self.width), np.uint8))
-        edges = np.linspace(0, self.height, self.threads + 1).astype(int)
-        bands = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:]) if b > a]
-        if len(bands) == 1:
-            self._render_band(R, o, rects, bands[0], out)
+        rects = self._box_rects(T[:, :3, :3], T[:, :3, 3])
+        jobs = [(T[k, :3, :3], T[k, :3, 3], rects[k], (int(edges[k]), int(edges[k + 1])))
+                for k in range(len(T)) if edges[k + 1] > edges[k]]
+        groups = [group for group in np.array_split(np.arange(len(jobs)), min(self.threads, len(jobs))) if group.size]
+        if len(groups) == 1:
+            self._render_jobs(jobs, out)
         else:
-            for future in [self._pool().submit(self._render_band, R, o, rects, band, out) for band in bands]:
+            for future in [self._pool().submit(self._render_jobs, [jobs[k] for k in group], out) for group in groups]:
                 future.result()
         return out
+
+    def _render_jobs(self, jobs: list, out) -> None:
+        """Each (R, o, rects, band) of ``jobs`` into ``out``, one after the other."""
+        for job in jobs:
+            self._render_band(*job, out)
 
     def _pool(self) -> ThreadPoolExecutor:
         if self._executor is None:
