@@ -6,6 +6,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from g3t_ros.io.cameras import TUM_INTRINSICS
+from g3t_ros.synth.scene import ROOMS
+from g3t_ros.synth.sensor import EXACT, SENSORS, SensorModel
 
 FR1_SIZE = (640, 480)  # width, height of the TUM freiburg1 calibration
 MAX_BOXES = 40  # 6 room faces + 6 per box must fit the renderer's uint8 face ids
@@ -16,6 +18,19 @@ class SynthConfig:
     """What to render.  The same config (seed included) always gives the same sequence.
 
     frames, fps:        number of colour/depth frames and their rate (TUM: 30 Hz).
+    seed:               the scene's (room, furniture, textures) and, unless path_seed is given,
+                        the camera path's; the sensors' noise streams are drawn from it too.
+    path_seed:          seed of the camera path alone (None: ``seed``), so that two robots walk
+                        different paths through the same room.
+    start:              None, or (x, y) metres or (x, y, yaw_deg): the path moved rigidly (turned
+                        about world z, shifted) so that it starts with its camera centre at x, y
+                        and, when given, its optical axis at azimuth yaw_deg (degrees from world
+                        +x towards +y); it must then keep within the room's free area (a ValueError
+                        says how far it leaves it).
+    room:               a room size of ``scene.ROOMS``: "standard"; "large" leaves space for paths
+                        started 1 m and more apart; "small" has surfaces at freiburg1_rpy's depths for
+                        a path that keeps near the centre (FAST_PATH).  Outside the standard room the
+                        path must keep within the free area.
     width, height:      image size; K is the TUM freiburg1 calibration scaled to it unless ``K`` is given.
     loop_seconds:       period of the camera path: at t = loop_seconds the camera is back at its
                         start pose (the revisit for loop closure); longer sequences loop again.
@@ -25,14 +40,21 @@ class SynthConfig:
     accel_rate_hz, gt_rate_hz: rates of the accelerometer and ground-truth streams.
     accel_noise:        white noise std per accelerometer sample, m/s^2 (per axis).
     accel_bias:         constant bias (3,) added in the sensor axes, m/s^2.
+    accel_quantum:      readings are multiples of this, m/s^2 (the Kinect's: g / 819; 0 = none).
     imu_misalignment_deg: rotation of the accelerometer against the camera (about a seed-chosen axis).
+    imu_calibration_error_deg: the mounting written into camera.yaml is off the true one by this
+                        rotation (about another seed-chosen axis): what a calibration leaves.
     accel_half_window_s: Frame.accel is the mean of the samples within +- this of the image stamp.
     image_noise:        std of the additive colour noise, 8-bit levels (0 = none).
-    start_stamp_ns:     stamp of the first frame.
+    sensor:             the camera's effects (``sensor.SensorModel``; EXACT: none).
+    start_stamp_ns:     true time of the first frame (its stamp, unless the sensor offsets it).
     """
 
     frames: int = 300
     seed: int = 0
+    path_seed: int | None = None
+    start: tuple | None = None
+    room: str = "standard"
     fps: float = 30.0
     width: int = FR1_SIZE[0]
     height: int = FR1_SIZE[1]
@@ -46,9 +68,12 @@ class SynthConfig:
     gt_rate_hz: float = 100.0
     accel_noise: float = 0.03
     accel_bias: tuple = (0.0, 0.0, 0.0)
+    accel_quantum: float = 0.0
     imu_misalignment_deg: float = 0.0
+    imu_calibration_error_deg: float = 0.0
     accel_half_window_s: float = 0.05
     image_noise: float = 2.0
+    sensor: SensorModel = EXACT
     start_stamp_ns: int = 1_600_000_000_000_000_000
     gravity: float = 9.81
 
@@ -60,7 +85,8 @@ class SynthConfig:
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"SynthConfig.{name} must be > 0, got {value!r}")
-        for name in ("accel_noise", "image_noise", "imu_misalignment_deg", "accel_half_window_s", "boxes"):
+        for name in ("accel_noise", "accel_quantum", "image_noise", "imu_misalignment_deg",
+                     "imu_calibration_error_deg", "accel_half_window_s", "boxes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SynthConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if self.boxes > MAX_BOXES:
@@ -69,6 +95,12 @@ class SynthConfig:
             raise ValueError(f"SynthConfig.accel_bias must have 3 values, got {self.accel_bias!r}")
         if self.K is not None and np.asarray(self.K).shape != (3, 3):
             raise ValueError("SynthConfig.K must be a 3x3 matrix")
+        if self.start is not None and (len(self.start) not in (2, 3) or not np.all(np.isfinite(self.start))):
+            raise ValueError(f"SynthConfig.start must be (x, y) or (x, y, yaw_deg), finite, got {self.start!r}")
+        if self.room not in ROOMS:
+            raise ValueError(f"SynthConfig.room must be one of {', '.join(ROOMS)}, got {self.room!r}")
+        if not isinstance(self.sensor, SensorModel):
+            raise ValueError(f"SynthConfig.sensor must be a SensorModel, got {type(self.sensor).__name__}")
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -81,13 +113,40 @@ class SynthConfig:
         return K
 
     def frame_stamps_ns(self) -> np.ndarray:
-        """(frames,) int64 image stamps, whole microseconds (as TUM files write them)."""
+        """(frames,) int64 true times of the colour frames, whole microseconds (as TUM files write
+        stamps); the written stamps add the sensor's colour offset."""
         offsets_us = np.round(np.arange(self.frames) * 1e6 / self.fps).astype(np.int64)
         return self.start_stamp_ns + offsets_us * 1000
 
     def rng(self, *stream: int) -> np.random.Generator:
-        """Independent random stream ``stream`` of this seed (scene, path, imu, noise...)."""
+        """Independent random stream ``stream`` of this seed (scene, imu, noise...)."""
         return stream_rng(self.seed, *stream)
+
+    def path_rng(self, stream: int) -> np.random.Generator:
+        """The camera path's random stream: of ``path_seed``, else of ``seed``."""
+        return stream_rng(self.seed if self.path_seed is None else self.path_seed, stream)
+
+
+# The SynthConfig fields of a Kinect beside its camera (``sensor.KINECT``): its accelerometer, in
+# steps of g / 819 (freiburg1_rpy's 0.01197 m/s^2), mounted 4 deg off the camera and calibrated to
+# 0.5 deg, with the noise and bias of a MEMS part; and its colour noise.
+KINECT_FIELDS = dict(accel_noise=0.1, accel_bias=(0.04, -0.03, 0.05), accel_quantum=9.80665 / 819,
+                     imu_misalignment_deg=4.0, imu_calibration_error_deg=0.5, image_noise=3.0)
+# A path as fast as freiburg1_rpy's (angular rate median 65, p90 108 deg/s; speed median 0.09, max
+# 0.25 m/s): a 4 s loop, at most 100 deg/s and 0.25 m/s.
+FAST_PATH = dict(loop_seconds=4.0, max_angular_rate_deg=100.0, max_speed=0.25)
+# freiburg1_rpy's conditions: its motion, surfaces at its depths (median 1.3 m: the small room),
+# the 10 Hz of its folder (every 3rd frame)
+RPY_LIKE = dict(fps=10.0, room="small", **FAST_PATH)
+
+
+def sensor_config(sensor: str = "exact", **fields) -> SynthConfig:
+    """The SynthConfig of a named sensor (``sensor.SENSORS``): "exact" (the defaults) or "kinect"
+    (``sensor.KINECT`` and ``KINECT_FIELDS``); ``fields`` override."""
+    if sensor not in SENSORS:
+        raise ValueError(f"unknown sensor {sensor!r}: one of {', '.join(SENSORS)}")
+    preset = {"sensor": SENSORS[sensor], **(KINECT_FIELDS if sensor == "kinect" else {})}
+    return SynthConfig(**{**preset, **fields})
 
 
 def stream_rng(seed: int, *stream: int) -> np.random.Generator:

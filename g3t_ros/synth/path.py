@@ -32,11 +32,15 @@ class CameraPath:
 
     Position p(t) = mean + sum_k a_k cos(k w t) + b_k sin(k w t) (metres), w = 2 pi / period;
     orientation R_world_cam = Rz(yaw) R_WORLD_CAM_LEVEL Rx(pitch) Rz(roll) with the angles
-    (radians) as Fourier series too: yaw about world z, pitch about the camera x axis
-    (positive = looking up), roll about the optical axis.
+    (radians) as Fourier series too: yaw about world z (the azimuth of the optical axis, from
+    world +x towards +y), pitch about the camera x axis (positive = looking up), roll about the
+    optical axis.  ``start`` (x, y) or (x, y, yaw_deg) moves the path rigidly so that it starts
+    there: p'(t) = Rz(d) (p(t) - p(0)) + (x, y), yaw'(t) = yaw(t) + d with d the yaw change
+    (0 without yaw_deg), so speeds and rates are unchanged.
     """
 
-    def __init__(self, rng: np.random.Generator, period_s: float, max_speed: float, max_rate_deg: float):
+    def __init__(self, rng: np.random.Generator, period_s: float, max_speed: float, max_rate_deg: float,
+                 start: tuple | None = None):
         self.period_s = float(period_s)
         self.omega = 2.0 * np.pi / self.period_s
         k = np.arange(1, _HARMONICS + 1, dtype=np.float64)
@@ -58,6 +62,22 @@ class CameraPath:
             a[ch, 0], b[ch, 0] = amp * np.cos(phase), amp * np.sin(phase)
         self._mean, self._a, self._b = mean, a, b
         self._limit_rates(max_speed, np.deg2rad(max_rate_deg))
+        if start is not None:
+            self._place(*start)
+
+    def _place(self, x: float, y: float, yaw_deg: float | None = None) -> None:
+        """Turn the path about world z and shift it so that it starts at (x, y) [facing yaw_deg]."""
+        p0 = self._series(np.zeros(1), 0)[0]
+        d = 0.0 if yaw_deg is None else np.deg2rad(yaw_deg) - p0[3]
+        Rz = np.array([[np.cos(d), -np.sin(d)], [np.sin(d), np.cos(d)]])
+        self._mean[:2] = Rz @ (self._mean[:2] - p0[:2]) + (x, y)
+        self._a[:2], self._b[:2] = Rz @ self._a[:2], Rz @ self._b[:2]
+        self._mean[3] += d
+
+    def horizontal_extent(self, samples: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+        """(2,) lowest and (2,) highest x, y of the camera centre over one period, metres."""
+        xy = self.position(np.linspace(0.0, self.period_s, samples, endpoint=False))[:, :2]
+        return xy.min(axis=0), xy.max(axis=0)
 
     def _limit_rates(self, max_speed: float, max_rate: float) -> None:
         """Shrink the periodic parts until speed and angular rate stay below the limits."""

@@ -18,10 +18,27 @@ import numpy as np
 
 from g3t_ros.synth.textures import make_texture
 
-# Furniture keeps out of |x| < FREE_HALF[0], |y| < FREE_HALF[1]: the camera path (path.py) stays
-# within about 0.9 m of the room centre, so the nearest surface is always more than ~0.5 m away.
-FREE_HALF = np.array([1.45, 1.2])
 ATLAS_WIDTH = 4096
+
+
+@dataclass(frozen=True)
+class RoomSize:
+    """Ranges (metres) the room's half lengths in x and y and its height are drawn from, and the
+    free area |x| < free_half[0], |y| < free_half[1] that furniture keeps out of."""
+
+    half_x: tuple
+    half_y: tuple
+    height: tuple
+    free_half: tuple
+
+
+# standard: the camera path (path.py) stays within about 0.9 m of the room centre, so the nearest
+# surface is always more than ~0.5 m away; large: room for paths started 1 m and more apart;
+# small: surfaces at about freiburg1_rpy's depths (median 1.3 m) for a path that stays near the
+# centre (``config.FAST_PATH``).
+ROOMS = {"standard": RoomSize((2.8, 3.3), (2.4, 2.8), (2.6, 3.0), (1.45, 1.2)),
+         "large": RoomSize((4.3, 4.8), (3.8, 4.2), (2.6, 3.0), (2.7, 2.3)),
+         "small": RoomSize((1.45, 1.75), (1.3, 1.55), (2.4, 2.7), (0.65, 0.55))}
 
 
 @dataclass(frozen=True)
@@ -64,6 +81,12 @@ class Scene:
     px_per_m: float
     tex_coeffs: np.ndarray     # (F, 2, 4) float32: atlas (x, y) = c[0] + c[1:] . X_world
     lights: np.ndarray         # (L, 3) lamp positions
+    free_half: np.ndarray      # (2,) no furniture within |x| < free_half[0], |y| < free_half[1]
+
+    @property
+    def normals(self) -> np.ndarray:
+        """(F, 3) unit normal of each face on its visible side, world frame."""
+        return np.array([f.normal for f in self.faces], dtype=np.float64)
 
 
 def _room_faces(room: Box) -> list[tuple]:
@@ -102,13 +125,13 @@ def _make_face(axis: int, value: float, normal: np.ndarray, kind: str, lo: np.nd
     return Face(axis, value, u_axis, v_axis, float(u0), float(v0), u_sign, v_sign, (w, h), normal, kind)
 
 
-def _place_furniture(rng: np.random.Generator, room: Box, count: int) -> list[Box]:
+def _place_furniture(rng: np.random.Generator, room: Box, count: int, free_half: np.ndarray) -> list[Box]:
     """Cabinets and shelves against the walls, a table with legs and objects on it; none
     intrudes on the camera's free zone or overlaps another."""
     boxes: list[Box] = []
 
     def free(lo, hi) -> bool:
-        if np.all(lo[:2] < FREE_HALF) and np.all(hi[:2] > -FREE_HALF):
+        if np.all(lo[:2] < free_half) and np.all(hi[:2] > -free_half):
             return False
         margin = np.array([0.02, 0.02, 0.0])  # furniture may stand on the floor, not touch walls
         if np.any(lo < room.lo + margin - 1e-9) or np.any(hi > room.hi - 0.02 + 1e-9):
@@ -202,11 +225,13 @@ def _tex_coeffs(face: Face, px_per_m: float) -> np.ndarray:
     return c
 
 
-def make_scene(rng: np.random.Generator, boxes: int = 8, px_per_m: float = 200.0) -> Scene:
-    """A random room of about 6 x 5 x 2.8 m with ``boxes`` pieces of furniture."""
-    half = np.array([rng.uniform(2.8, 3.3), rng.uniform(2.4, 2.8)])
-    room = Box(np.array([-half[0], -half[1], 0.0]), np.array([half[0], half[1], rng.uniform(2.6, 3.0)]))
-    furniture = _place_furniture(rng, room, boxes)
+def make_scene(rng: np.random.Generator, boxes: int = 8, px_per_m: float = 200.0, room_size: str = "standard") -> Scene:
+    """A random room of ``ROOMS[room_size]`` (standard: about 6 x 5 x 2.8 m) with ``boxes`` pieces of furniture."""
+    size = ROOMS[room_size]
+    half = np.array([rng.uniform(*size.half_x), rng.uniform(*size.half_y)])
+    room = Box(np.array([-half[0], -half[1], 0.0]), np.array([half[0], half[1], rng.uniform(*size.height)]))
+    free_half = np.array(size.free_half, dtype=np.float64)
+    furniture = _place_furniture(rng, room, boxes, free_half)
     lights = np.array([[sx * half[0] / 2, rng.uniform(-0.5, 0.5), room.hi[2] - 0.05] for sx in (-1, 1)])
     specs = [(spec, room) for spec in _room_faces(room)] + [(spec, b) for b in furniture for spec in _box_faces(b)]
     faces = [_make_face(axis, value, normal, kind, owner.lo, owner.hi, px_per_m)
@@ -220,4 +245,4 @@ def make_scene(rng: np.random.Generator, boxes: int = 8, px_per_m: float = 200.0
         atlas[y - 1:y + h + 1, x - 1:x + w + 1] = cv2.copyMakeBorder(
             np.clip(tex, 0, 255).astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_REPLICATE)
     coeffs = np.stack([_tex_coeffs(f, px_per_m) for f in faces]).astype(np.float32)
-    return Scene(room, furniture, faces, atlas, px_per_m, coeffs, lights)
+    return Scene(room, furniture, faces, atlas, px_per_m, coeffs, lights, free_half)
