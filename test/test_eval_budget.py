@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from g3t_ros.eval.budget import ChunkPoses, gravity_budget, tilt_and_yaw_deg, tracking_budget
+from g3t_ros.eval.budget import (
+    ChunkPoses,
+    gravity_budget,
+    motion_budget,
+    per_100_deg,
+    tilt_and_yaw_deg,
+    tracking_budget,
+)
 from g3t_ros.geometry import R_grav_cam_from_up
 
 
@@ -71,16 +78,31 @@ def test_tilt_and_yaw_split_a_rotation_about_and_across_up():
     assert tilt[0] == pytest.approx(1.0, abs=1e-9) and yaw[0] == pytest.approx(3.0, abs=1e-2)
 
 
+def test_motion_and_the_stages_per_100_degrees_of_it():
+    """_gt turns 0.1 rad and moves |(0.2, 0.05, 0)| m per frame: a 10-frame chunk turns 51.57 deg."""
+    gt = _gt(10)
+    motion = motion_budget([_chunk(gt, list(gt))], gt)
+    assert motion["chunk_rotation_deg"]["mean"] == pytest.approx(9 * np.degrees(0.1), rel=1e-9)
+    assert motion["chunk_distance_m"]["mean"] == pytest.approx(9 * np.hypot(0.2, 0.05), rel=1e-9)
+    budget = {"motion": motion, "tracking": {"translation_m": {"rmse": 0.0103}, "rotation_deg": {"rmse": 0.5}},
+              "gravity": {"chunk_frame_deg": {"rmse": 1.0}}, "alignment": {"sequential": {"tilt_deg": {"count": 0}}}}
+    per = per_100_deg(budget)
+    turn = 9 * np.degrees(0.1)
+    assert per["tracking_translation_mm"] == pytest.approx(10.3 * 100 / turn)
+    assert per["tracking_rotation_deg"] == pytest.approx(0.5 * 100 / turn)
+    assert per["chunk_frame_gravity_deg"] == pytest.approx(100 / turn)
+    assert per["alignment_tilt_deg"] is None  # no alignment in the budget
+
+
 @pytest.mark.slow
-def test_the_demo_sequence_maps_to_the_targets_with_the_defaults():
+def test_the_demo_sequence_maps_to_the_targets_with_the_defaults(tmp_path):
     """g3t demo's synthetic sequence (330 frames, exact depth), g3t map's defaults: APE_t <= 8 mm
     (2.5 measured) and each chunk's tracking within 5 mm (0.9 measured, median over chunks)."""
-    import argparse
+    from g3t_ros.bench.accuracy import RunSpec, run_one, synthetic_config, write_synthetic
 
-    from g3t_ros.bench.accuracy import measure
-
-    budget = measure(argparse.Namespace(sequences=[], backend_params="{}", keyframe_every=0))["demo_synthetic"]
-    assert budget["camera"] == "g3t_synth"  # from the camera.yaml g3t synth writes
+    run = run_one(RunSpec(write_synthetic(tmp_path / "demo", synthetic_config())))
+    budget = run["budget"]
+    assert run["camera"] == "g3t_synth"  # from the camera.yaml g3t synth writes
     assert budget["graph"]["optimised"]["APE_t"] <= 0.008
     assert budget["tracking"]["chunk_translation_rmse_median_m"] <= 0.005
     assert budget["gravity"]["chunk_frame_deg"]["rmse"] <= 0.5

@@ -9,8 +9,6 @@ chunk's first frame (with ground truth) to the ground truth.
 """
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -122,16 +120,20 @@ def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
 
 
 @pytest.mark.slow
-def test_g3t_map_with_the_defaults_meets_the_mapping_targets(tum_rpy, tmp_path):
-    """``g3t map`` of the folder with its defaults (the freiburg1 preset from its name): APE_t <=
-    0.018 m and delta_y <= 0.008 m (Sim(3) alignment; 0.0175 / 0.0056 measured).  The README's
-    Known limitations give the same folder started an odd number of frames later (0.027-0.031 m)."""
-    from g3t_ros.cli import main as g3t
+def test_g3t_map_with_the_defaults_meets_the_mapping_targets(tum_rpy):
+    """``g3t map``'s runs of the folder with its defaults (``offline.set_up_mapping``: the freiburg1
+    preset from its name) started 0-3 frames later (both keyframe sets twice), on 2 processes:
+    their mean APE_t (SE(3)) <= 0.030 m and mean delta_y <= 0.012 m (0.0236 / 0.0076 measured;
+    0.0241 / 0.0085 over starts 0-5), and no run corrupted.  One run says little: the odd starts
+    take the other keyframe set (0.016-0.018 against 0.028-0.032 m, see the README)."""
+    from g3t_ros.bench.accuracy import RunSpec, run_all
 
-    assert g3t(["map", str(tum_rpy), "--out", str(tmp_path)]) == 0
-    metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["align"] == "sim3" and metrics["pairs"] >= 110
-    assert metrics["APE_t"] <= 0.018 and metrics["delta_y"] <= 0.008
+    runs = run_all([RunSpec(str(tum_rpy), start) for start in range(4)], workers=2)
+    assert all(r["camera"] == "freiburg1" and r["pairs"] >= 110 for r in runs)
+    ape_t, delta_y = (np.array([r[k] for r in runs]) for k in ("APE_t_se3", "delta_y_se3"))
+    print(f"APE_t {np.round(ape_t, 4).tolist()} mean {ape_t.mean():.4f}; delta_y mean {delta_y.mean():.4f}")
+    assert ape_t.mean() <= 0.030 and delta_y.mean() <= 0.012
+    assert ape_t.max() <= 0.045
 
 
 def test_a_lost_frame_relocalises_against_the_whole_chunk(tum_frames):

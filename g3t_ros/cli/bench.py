@@ -6,8 +6,9 @@ import importlib
 import json
 
 # name -> one-line help; module g3t_ros.bench.<name> provides add_arguments(parser), measure(args) -> dict
+# and may provide report(figures) -> str, its table (else the figures are printed key by key)
 BENCHMARKS = {
-    "accuracy": "error budget of mapped sequences: tracking, gravity, alignment, graph against ground truth",
+    "accuracy": "APE_t and delta_y over start offsets and keyframe intervals, with the error budget of each run",
     "align": "Sim(3) and Sim_y(3) IRLS alignment of 7 overlapping 392x518 pointmaps",
     "bag": "bz2 bag: g3t convert-bag and the chunk read-ahead against the floor (one core's bz2 rate x cores)",
     "backend": "rgbd backend time per 25-frame chunk at 640x480",
@@ -28,13 +29,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
         module.add_arguments(p)
-        p.set_defaults(measure_benchmark=module.measure)
+        p.set_defaults(measure_benchmark=module.measure, report_benchmark=getattr(module, "report", None))
 
 
 def run(args: argparse.Namespace) -> int:
     figures = args.measure_benchmark(args)
     if args.json:
         print(json.dumps(figures, indent=2, sort_keys=True))
+    elif args.report_benchmark is not None:
+        print(args.report_benchmark(figures))
     else:
         _print_table(figures)
     return 0

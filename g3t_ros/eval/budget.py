@@ -13,7 +13,9 @@ Stages, each against ground truth (metres, degrees):
   against ground truth; its rotation error split into tilt (of the gravity direction) and yaw;
 - ``graph``: APE of the optimised trajectory, of the trajectory that chains the sequential edges
   alone (no loop, no optimisation), and of each chunk's optimised ambient-frame pose (the paper's
-  protocol), all with SE(3) alignment (Sim(3) for non-metric chunks).
+  protocol), all with SE(3) alignment (Sim(3) for non-metric chunks);
+- ``motion``: how far the ground truth turns and moves within each sequential chunk, the scale
+  ``per_100_deg`` divides the stages by to compare sequences of different motion.
 
 Every stage summarises its per-item errors as RMSE, median, p90 and max; ``tracking`` also gives
 the median over chunks of each chunk's translation RMSE.
@@ -152,6 +154,33 @@ def alignment_budget(chunks: list[ChunkPoses], mapper, gt: dict[int, np.ndarray]
     return out
 
 
+def motion_budget(chunks: list[ChunkPoses], gt: dict[int, np.ndarray]) -> dict:
+    """Per sequential chunk with ground truth at every frame: the rotation travelled (sum of the
+    angles between consecutive frames, deg) and the distance travelled (m)."""
+    rotation, distance = [], []
+    for c in chunks:
+        stamps = [int(s) for s in c.stamps]
+        if c.kind != "sequential" or len(stamps) < 2 or not all(s in gt for s in stamps):
+            continue
+        T = np.stack([gt[s] for s in stamps])
+        rotation.append(rotation_error_deg(T[:-1, :3, :3], T[1:, :3, :3]).sum())
+        distance.append(np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).sum())
+    return {"chunk_rotation_deg": summary(rotation), "chunk_distance_m": summary(distance)}
+
+
+def per_100_deg(budget: dict) -> dict:
+    """The stages per 100 degrees of motion: each stage's RMSE divided by the mean rotation a
+    sequential chunk travels (``motion``), x 100 (tracking translation in mm; the rest in deg).
+    None where a stage or the motion is empty."""
+    turn = budget["motion"]["chunk_rotation_deg"].get("mean")
+    stages = {"tracking_translation_mm": (budget["tracking"]["translation_m"], 1e3),
+              "tracking_rotation_deg": (budget["tracking"]["rotation_deg"], 1.0),
+              "chunk_frame_gravity_deg": (budget["gravity"]["chunk_frame_deg"], 1.0),
+              "alignment_tilt_deg": (budget["alignment"]["sequential"]["tilt_deg"], 1.0)}
+    return {name: None if not turn or "rmse" not in stage else stage["rmse"] * unit * 100.0 / turn
+            for name, (stage, unit) in stages.items()}
+
+
 def _chained_poses(mapper) -> dict[int, np.ndarray]:
     """T_world_chunk from the sequential edges alone: each chunk placed by its edge from the
     newest older chunk (dead reckoning over the measured alignments; no loop, no optimisation)."""
@@ -213,9 +242,9 @@ def _ape(est: Trajectory, gt: Trajectory, align: str) -> dict:
 
 
 def error_budget(chunks: list[ChunkPoses], mapper, gt_traj: Trajectory) -> dict:
-    """The four stages (see the module docstring) as one JSON-ready dict."""
+    """The stages and the motion (see the module docstring) as one JSON-ready dict."""
     gt = dict(zip(gt_traj.stamps_ns.tolist(), gt_traj.T_world_cam))
     align = "se3" if all(c.metric for c in chunks) else "sim3"
     return {"tracking": tracking_budget(chunks, gt), "gravity": gravity_budget(chunks, gt),
             "alignment": alignment_budget(chunks, mapper, gt), "graph": graph_budget(chunks, mapper, gt_traj, align),
-            "align": align}
+            "motion": motion_budget(chunks, gt), "align": align}
