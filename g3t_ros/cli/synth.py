@@ -47,14 +47,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--boxes", type=int, default=D.boxes,
                         help="furniture boxes in the room (default %(default)s)")
     parser.add_argument("--fast", action="store_true",
-                        help="a path as fast as TUM freiburg1_rpy's: a 4 s loop, at most 100 deg/s and 0.25 m/s")
+                        help=f"a path as fast as TUM freiburg1_rpy's: a {FAST_PATH['loop_seconds']:g} s loop, at most "
+                             f"{FAST_PATH['max_angular_rate_deg']:g} deg/s and {FAST_PATH['max_speed']:g} m/s")
     parser.add_argument("--loop-seconds", type=float, default=None,
                         help=f"period of the camera loop: back at the start pose after this (default {D.loop_seconds}, "
                              f"--fast {FAST_PATH['loop_seconds']})")
     parser.add_argument("--max-speed", type=float, default=None,
-                        help=f"the path is scaled down to stay below this speed, m/s (default {D.max_speed})")
+                        help=f"the path is scaled down to stay below this speed, m/s (default {D.max_speed}, --fast "
+                             f"{FAST_PATH['max_speed']:g})")
     parser.add_argument("--max-angular-rate-deg", type=float, default=None,
-                        help=f"and below this angular rate, deg/s (default {D.max_angular_rate_deg})")
+                        help=f"and below this angular rate, deg/s (default {D.max_angular_rate_deg:g}, --fast "
+                             f"{FAST_PATH['max_angular_rate_deg']:g})")
     parser.add_argument("--accel-noise", type=float, default=None,
                         help=f"accelerometer noise std, m/s^2 (default {D.accel_noise}, kinect "
                              f"{KINECT_FIELDS['accel_noise']})")

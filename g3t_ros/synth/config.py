@@ -132,9 +132,9 @@ class SynthConfig:
 # 0.5 deg, with the noise and bias of a MEMS part; and its colour noise.
 KINECT_FIELDS = dict(accel_noise=0.1, accel_bias=(0.04, -0.03, 0.05), accel_quantum=9.80665 / 819,
                      imu_misalignment_deg=4.0, imu_calibration_error_deg=0.5, image_noise=3.0)
-# A path as fast as freiburg1_rpy's (angular rate median 65, p90 108 deg/s; speed median 0.09, max
-# 0.25 m/s): a 4 s loop, at most 100 deg/s and 0.25 m/s.
-FAST_PATH = dict(loop_seconds=4.0, max_angular_rate_deg=100.0, max_speed=0.25)
+# A path as fast as freiburg1_rpy's (angular rate median 65, p90 108 deg/s; speed median 0.094, p90
+# 0.156 m/s): a 4 s loop, at most 100 deg/s and 0.15 m/s (speed median 0.10, p90 0.13 m/s, seeds 0-3).
+FAST_PATH = dict(loop_seconds=4.0, max_angular_rate_deg=100.0, max_speed=0.15)
 # freiburg1_rpy's conditions: its motion, surfaces at its depths (median 1.3 m: the small room),
 # the 10 Hz of its folder (every 3rd frame)
 RPY_LIKE = dict(fps=10.0, room="small", **FAST_PATH)
