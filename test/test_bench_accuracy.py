@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from g3t_ros.bench.accuracy import distribution, report, start_offsets, summarise
+from g3t_ros.bench.realism import compare, side
 from g3t_ros.cli import main
 from g3t_ros.synth import SynthConfig, render_sequence, write_tum_folder
 
@@ -19,11 +20,13 @@ def test_start_offsets_are_numbers_and_ranges():
             start_offsets(bad)
 
 
-def _run(start: int, interval: float, ape_t: float) -> dict:
+def _run(start: int, interval: float, ape_t: float, turn_deg: float = 100.0) -> dict:
+    """A run whose every stage's RMSE is ``ape_t`` and whose chunks turn ``turn_deg``."""
     stage = {"rmse": ape_t}
     budget = {"tracking": {"translation_m": stage, "rotation_deg": stage, "chunk_translation_rmse_median_m": ape_t},
               "gravity": {"chunk_frame_deg": stage},
-              "alignment": {"sequential": {"tilt_deg": stage, "translation_m": stage}}}
+              "alignment": {"sequential": {"tilt_deg": stage, "translation_m": stage}},
+              "motion": {"chunk_rotation_deg": {"mean": turn_deg}, "chunk_distance_m": {"mean": 0.4}}}
     return {"start": start, "keyframe_interval_s": interval, "APE_t_se3": ape_t, "APE_t_sim3": ape_t / 2,
             "delta_y_se3": ape_t / 4, "delta_y_sim3": ape_t / 8, "budget": budget}
 
@@ -64,3 +67,15 @@ def test_runs_at_start_offsets_on_two_processes(tmp_path, capsys):
     assert [r["first_stamp_ns"] for r in runs] == seq.stamps_ns[:2].tolist()  # the first frame skipped
     assert all(r["camera"] == "g3t_synth" and r["APE_t_se3"] < 0.05 for r in runs)
     assert figures["overall"]["APE_t_se3"]["max"] == max(r["APE_t_se3"] for r in runs)
+
+
+def test_realism_compares_the_stages_per_100_degrees():
+    """Real chunks turn 200 deg with 1 deg errors, synthetic ones 100 deg with 1.2 and 3 deg."""
+    real = side([_run(0, 0.15, 1.0, 200.0), _run(1, 0.15, 1.0, 200.0)])
+    assert real["per_100_deg"]["tracking_rotation_deg"] == pytest.approx(0.5)
+    assert real["per_100_deg"]["tracking_translation_mm"] == pytest.approx(500.0)
+    synth = side([_run(0, 0.15, 1.2), _run(0, 0.15, 3.0)])  # mean of the per-run values: 2.1 per 100 deg
+    c = compare(real, synth)
+    assert c["chunk_frame_gravity_deg"]["ratio"] == pytest.approx(2.1 / 0.5)
+    assert not c["chunk_frame_gravity_deg"]["matches"]
+    assert compare(real, side([_run(0, 0.15, 0.9)]))["alignment_tilt_deg"]["matches"]  # 0.9 / 0.5: within 2x
