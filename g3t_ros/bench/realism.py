@@ -41,7 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def side(runs: list[dict]) -> dict:
-    """Mean over runs of the per-100-degree stages, of the stages themselves and of the motion."""
+    """Mean over runs of the per-100-degree stages, of the stages themselves and of the motion; and
+    each run's per-100-degree stages."""
     from g3t_ros.eval.budget import per_100_deg
 
     def mean(values) -> float | None:
@@ -50,7 +51,8 @@ def side(runs: list[dict]) -> dict:
 
     per_run = [per_100_deg(r["budget"]) for r in runs]
     stages = [r["budget"] for r in runs]
-    return {"runs": len(runs),
+    return {"runs": len(runs), "per_run": [{"sequence": r.get("sequence"), "start": r.get("start"),
+                                             "APE_t_se3": r["APE_t_se3"], **p} for r, p in zip(runs, per_run)],
             "per_100_deg": {k: mean(p[k] for p in per_run) for k in per_run[0]},
             "chunk_rotation_deg": mean(b["motion"]["chunk_rotation_deg"].get("mean") for b in stages),
             "chunk_distance_m": mean(b["motion"]["chunk_distance_m"].get("mean") for b in stages),
