@@ -239,7 +239,7 @@ def report(figures: dict) -> str:
         rows = [*seq["by_keyframe_interval"].items(), ("all", seq["overall"])]
         for label, d in rows:
             lines.append(f"  {label:<9} {d['runs']:>4}  " + "  ".join(f"{_cell(d[k]):<30}" for k in METRICS))
-        for label, d in rows:
+        for label, d in rows if len(rows) > 2 else rows[-1:]:
             w = d["worst_run"]
             lines.append(f"  worst run of {label} (start {w['start']}, {w['keyframe_interval_s']:g} s, APE_t "
                          f"{w['APE_t_se3'] * 1e3:.1f} mm): tracking {_mm(w['tracking_translation_rmse_m'])} mm / "
