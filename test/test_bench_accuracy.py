@@ -51,6 +51,7 @@ def test_bad_options_are_clear_errors(capsys):
         main(["bench", "accuracy", "--keyframe-intervals", "0"])
     assert "keyframe interval" in capsys.readouterr().err
     for argv, text in ((["--seeds", "1"], "--synth-kinect"), (["--workers", "0"], "--workers"),
+                       (["--synth-kinect", "--seeds", "-1"], "--seeds must be"),
                        (["--keyframe-every", "2", "--keyframe-intervals", "0.1"], "exclude")):
         with pytest.raises(SystemExit, match=text):
             main(["bench", "accuracy", *argv])

@@ -221,4 +221,6 @@ def test_bad_sensor_parameters_are_clear_errors():
         sensor_config("kinect2")
     with pytest.raises(ValueError, match="accel_quantum"):
         SynthConfig(accel_quantum=-1.0)
+    with pytest.raises(ValueError, match="path_seed"):
+        SynthConfig(path_seed=-2)
     assert quantise_depth(np.array([1.0], np.float32), 0.0029).dtype == np.float32

@@ -194,7 +194,8 @@ def measure(args: argparse.Namespace) -> dict:
                                                                 "each other"),
         ((args.seeds is not None or args.synth_frames is not None) and not args.synth_kinect,
          "--seeds and --synth-frames go with --synth-kinect"),
-        (args.synth_frames is not None and args.synth_frames < 2, "--synth-frames must be >= 2")) if bad]
+        (args.synth_frames is not None and args.synth_frames < 2, "--synth-frames must be >= 2"),
+        (args.seeds is not None and min(args.seeds) < 0, "--seeds must be >= 0")) if bad]
     if problems:
         raise SystemExit("g3t bench accuracy: " + "; ".join(problems))
     starts = sorted({s for group in (args.starts or [STARTS]) for s in group})

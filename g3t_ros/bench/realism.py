@@ -64,8 +64,8 @@ def side(runs: list[dict]) -> dict:
 
 
 def measure(args: argparse.Namespace) -> dict:
-    if args.workers < 1 or args.synth_frames < 2 or not args.seeds:
-        raise SystemExit("g3t bench realism: --workers >= 1, --synth-frames >= 2 and one seed at least")
+    if args.workers < 1 or args.synth_frames < 2 or min(args.seeds) < 0:
+        raise SystemExit("g3t bench realism: --workers must be >= 1, --synth-frames >= 2 and --seeds >= 0")
     starts = sorted({s for group in (args.starts or [list(range(6))]) for s in group})
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="g3t_bench_realism_") as tmp:

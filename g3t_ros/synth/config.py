@@ -95,6 +95,10 @@ class SynthConfig:
             raise ValueError(f"SynthConfig.accel_bias must have 3 values, got {self.accel_bias!r}")
         if self.K is not None and np.asarray(self.K).shape != (3, 3):
             raise ValueError("SynthConfig.K must be a 3x3 matrix")
+        for name in ("seed", "path_seed"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, np.integer)) and value >= 0):
+                raise ValueError(f"SynthConfig.{name} must be a whole number >= 0, got {value!r}")
         if self.start is not None and (len(self.start) not in (2, 3) or not np.all(np.isfinite(self.start))):
             raise ValueError(f"SynthConfig.start must be (x, y) or (x, y, yaw_deg), finite, got {self.start!r}")
         if self.room not in ROOMS:
