@@ -96,6 +96,10 @@ class RgbdOptions:
     ransac_px: float = setting(3.0, "PnP-RANSAC inlier threshold (pixels).", positive)
     ransac_iters: int = setting(100, "Most PnP-RANSAC iterations of a registration (OpenCV stops at 99.9 % "
                                 "confidence: a well-matched pair takes a few dozen).", at_least(1))
+    ransac_retry_iters: int = setting(1000, "A registration keeping fewer than keyframe_inliers inliers, but at "
+                                      "least min_inliers / 3, is solved again with up to this many PnP-RANSAC "
+                                      "iterations (a low inlier ratio, which ransac_iters cuts short); 0: never.",
+                                      non_negative)
     loop_ransac_iters: int = setting(1000, "Most PnP-RANSAC iterations of the bridge between a loop chunk's "
                                      "halves (30 % inliers or fewer: about 850 draws for 99.9 %).", at_least(1))
     min_inliers: int = setting(30, "Fewest PnP inliers for a frame to count as tracked.", at_least(4))
