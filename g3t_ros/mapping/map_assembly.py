@@ -36,20 +36,24 @@ def one_per_voxel(xyz: np.ndarray, voxel_size: float) -> np.ndarray:
     return np.sort(np.minimum.reduceat(order, starts))
 
 
-def chunk_cloud(points, conf, colors, voxel_size: float, conf_rel: float, conf_min: float):
-    """Confidence-filtered, voxel-downsampled cloud of one chunk, in its frame.
-
-    Keeps pixels with finite points and conf > max(conf_min, conf_rel x median positive conf);
-    returns (xyz float32 (M, 3), rgb uint8 (M, 3)).
-    """
-    conf = np.asarray(conf, dtype=np.float32).reshape(-1)
-    xyz = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    rgb = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+def confident(xyz: np.ndarray, conf: np.ndarray, conf_rel: float, conf_min: float) -> np.ndarray:
+    """(M,) bool: the points (M, 3) of one chunk that enter its map cloud: finite, and conf (M,) >
+    max(conf_min, conf_rel x the median positive finite conf) (conf > 0 when that is 0)."""
     finite = np.all(np.isfinite(xyz), axis=1) & np.isfinite(conf) & (conf > 0)
     if not finite.any():
-        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+        return finite
     threshold = max(conf_min, conf_rel * float(np.median(conf[finite])))
-    keep = finite & (conf > threshold) if threshold > 0 else finite
+    return finite & (conf > threshold) if threshold > 0 else finite
+
+
+def chunk_cloud(points, conf, colors, voxel_size: float, conf_rel: float, conf_min: float):
+    """Confidence-filtered (``confident``), voxel-downsampled cloud of one chunk, in its frame:
+    (xyz float32 (M, 3), rgb uint8 (M, 3))."""
+    xyz = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    rgb = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+    keep = confident(xyz, np.asarray(conf, dtype=np.float32).reshape(-1), conf_rel, conf_min)
+    if not keep.any():
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
     xyz, rgb = xyz[keep], rgb[keep]
     idx = one_per_voxel(xyz, voxel_size)
     return xyz[idx], rgb[idx]
@@ -126,14 +130,24 @@ class MapAssembly:
             start = end
         return buf.view(XYZRGB).reshape(-1)
 
+    def xyz(self, T_map_chunk: dict[int, np.ndarray]) -> np.ndarray:
+        """Every stored point of the chunks in ``T_map_chunk`` placed in the map frame: (M, 3)
+        float32, chunk by chunk in id order (one vectorised transform per chunk into one buffer)."""
+        ids = self._ids(T_map_chunk)
+        out = np.empty((sum(len(self.clouds[c][0]) for c in ids), 3), dtype=np.float32)
+        start = 0
+        for cid in ids:
+            xyz = self.clouds[cid][0]
+            transform_points(T_map_chunk[cid], xyz, out=out[start:start + len(xyz)])
+            start += len(xyz)
+        return out
+
     def place(self, T_map_chunk: dict[int, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every stored point in the map frame: (xyz (M, 3) f32, rgb (M, 3) u8, chunk id (M,))."""
         ids = self._ids(T_map_chunk)
-        records = self.packed(T_map_chunk)
-        xyz = np.stack([records["x"], records["y"], records["z"]], axis=1)
-        rgb = unpack_rgb(records["rgb"].view(np.uint32))
+        rgb = unpack_rgb(np.concatenate([self.clouds[c][1] for c in ids]) if ids else np.zeros(0, np.uint32))
         owner = np.repeat(np.array(ids, dtype=np.int64), [len(self.clouds[c][0]) for c in ids])
-        return xyz, rgb, owner
+        return self.xyz(T_map_chunk), rgb, owner
 
     def insert(self, chunk_id: int, xyz: np.ndarray, rgb: np.ndarray, T_map_chunk: dict[int, np.ndarray]) -> int:
         """Store a new chunk cloud keeping only its points in voxels that no stored point (placed
