@@ -81,3 +81,34 @@ def test_missing_and_unreadable_yaml(tmp_path):
     (tmp_path / "map.yaml").write_text("[1, 2")
     with pytest.raises(Nav2MapError, match="cannot read"):
         read_nav2_map(tmp_path / "map.yaml")
+
+
+def test_written_maps_read_back_as_the_same_grid(tmp_path):
+    from g3t_ros.io.nav2_map import OccupancyGrid, write_nav2_map
+
+    cells = np.random.default_rng(0).choice(np.array([UNKNOWN, FREE, OCCUPIED], np.int8), size=(7, 11))
+    grid = OccupancyGrid(cells, 0.05, (-1.25, 2.5, 0.0), floor_z=-1.375)
+    path = write_nav2_map(tmp_path / "map.yaml", grid)
+    back = read_nav2_map(path)
+    assert np.array_equal(back.cells, cells) and back.resolution == 0.05
+    assert back.origin_xy_yaw == (-1.25, 2.5, 0.0) and back.floor_z == -1.375
+    import yaml
+
+    doc = yaml.safe_load(path.read_text())
+    assert doc == {"image": "map.pgm", "mode": "trinary", "resolution": 0.05, "origin": [-1.25, 2.5, 0.0],
+                   "negate": 0, "occupied_thresh": 0.65, "free_thresh": 0.196, "floor_z": -1.375}
+    # the PGM: binary P5, first row = the top of the map (the grid's last row), 0 / 254 / 205
+    data = (tmp_path / "map.pgm").read_bytes()
+    assert data.startswith(b"P5\n") and b"\n11 7\n255\n" in data
+    pixels = np.frombuffer(data[-77:], np.uint8).reshape(7, 11)
+    assert np.array_equal(pixels, np.select([cells[::-1] == OCCUPIED, cells[::-1] == FREE], [0, 254], 205))
+
+
+def test_a_grid_without_floor_writes_no_floor_z_and_an_empty_grid_is_refused(tmp_path):
+    from g3t_ros.io.nav2_map import OccupancyGrid, write_nav2_map
+
+    write_nav2_map(tmp_path / "map.yaml", OccupancyGrid(np.full((1, 1), UNKNOWN, np.int8), 0.1, (0.0, 0.0, 0.0)))
+    assert "floor_z" not in (tmp_path / "map.yaml").read_text()
+    assert read_nav2_map(tmp_path / "map.yaml").floor_z is None
+    with pytest.raises(ValueError, match="at least one cell"):
+        write_nav2_map(tmp_path / "empty.yaml", OccupancyGrid(np.zeros((0, 3), np.int8), 0.1, (0.0, 0.0, 0.0)))

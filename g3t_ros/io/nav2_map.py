@@ -1,5 +1,5 @@
 """Nav2 ``map_server`` occupancy grids: ``map.yaml`` + its image (``map.pgm``), read as
-``nav_msgs/OccupancyGrid`` holds them.
+``nav_msgs/OccupancyGrid`` holds them (``read_nav2_map``) and written (``write_nav2_map``).
 
 ``map.yaml`` keys: ``image`` (path, relative to the YAML's folder), ``resolution`` (m per cell),
 ``origin`` ([x, y, yaw]: the pose in the map frame of the lower-left corner of the image's
@@ -12,6 +12,10 @@ is p = (255 - v) / 255 (v / 255 with ``negate: 1``), v the mean of its colour ch
 ``negate: 0`` a ``map.pgm`` has 0 = occupied, 254 = free, 205 = unknown.  As map_server:
 ``trinary``: p > occupied_thresh -> 100, p < free_thresh -> 0, else -1 (unknown);
 ``scale``: in between, 99 x (p - free_thresh) / (occupied_thresh - free_thresh) rounded.
+
+Written files are trinary with ``free_thresh: 0.196`` (ROS 1 map_saver's value), not map_server's
+0.25: an unknown pixel, 205, has p = 50 / 255 = 0.19608, which a free_thresh of 0.25 would read
+as *free*.
 """
 from __future__ import annotations
 
@@ -21,10 +25,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from g3t_ros.io.atomic import write_atomic
 from g3t_ros.io.errors import InputError
 
 UNKNOWN, FREE, OCCUPIED = -1, 0, 100
 MODES = ("trinary", "scale")
+PGM_OCCUPIED, PGM_FREE, PGM_UNKNOWN = 0, 254, 205  # map_saver's trinary pixels (negate 0)
+OCCUPIED_THRESH, FREE_THRESH = 0.65, 0.196  # what write_nav2_map writes (see the module docstring)
 
 
 class Nav2MapError(InputError, ValueError):
@@ -135,3 +142,38 @@ def read_nav2_map(yaml_path: str | pathlib.Path) -> OccupancyGrid:
     image_path = path.parent / str(doc["image"])
     cells = occupancy_from_pixels(_pixels(image_path), bool(negate), occupied, free, mode)
     return OccupancyGrid(cells, resolution, tuple(float(v) for v in origin), floor_z)
+
+
+def pixels_from_occupancy(cells: np.ndarray, occupied_thresh: float = OCCUPIED_THRESH,
+                          free_thresh: float = FREE_THRESH) -> np.ndarray:
+    """map_saver's trinary image (negate 0, first row = top) of OccupancyGrid cells (row 0 =
+    bottom), uint8: 0 where the cell's occupancy (value / 100) > occupied_thresh, 254 where
+    0 <= it < free_thresh, 205 else (unknown, -1, and values between the thresholds)."""
+    cells = np.asarray(cells)
+    p = cells.astype(np.float64) / 100.0
+    pixels = np.full(cells.shape, PGM_UNKNOWN, np.uint8)
+    pixels[(cells >= 0) & (p < free_thresh)] = PGM_FREE
+    pixels[p > occupied_thresh] = PGM_OCCUPIED
+    return pixels[::-1]
+
+
+def write_nav2_map(yaml_path: str | pathlib.Path, grid: OccupancyGrid, image: str = "map.pgm") -> pathlib.Path:
+    """Write ``grid`` as map_server reads it: ``image`` (binary 8-bit PGM beside the YAML, written
+    first) and ``yaml_path`` (image, mode trinary, resolution, origin, negate 0, occupied_thresh
+    0.65, free_thresh 0.196, and floor_z when known), each atomically.  Returns the YAML's path."""
+    path = pathlib.Path(yaml_path)
+    pixels = pixels_from_occupancy(grid.cells)
+    if pixels.size == 0:
+        raise ValueError("an occupancy grid needs at least one cell")
+    header = f"P5\n# CREATOR: g3t_ros {grid.resolution:.3f} m/pix\n{pixels.shape[1]} {pixels.shape[0]}\n255\n"
+    write_atomic(path.parent / image, lambda f: f.write(header.encode() + pixels.tobytes()))
+    x, y, yaw = (float(v) for v in grid.origin_xy_yaw)
+    lines = [f"image: {image}", "mode: trinary", f"resolution: {float(grid.resolution)!r}",
+             f"origin: [{x!r}, {y!r}, {yaw!r}]", "negate: 0", f"occupied_thresh: {OCCUPIED_THRESH}",
+             "# 0.196, not 0.25: an unknown pixel (205) has occupancy 50/255 = 0.19608, which 0.25 would read as free",
+             f"free_thresh: {FREE_THRESH}"]
+    if grid.floor_z is not None:
+        lines.append(f"floor_z: {float(grid.floor_z)!r}  # g3t_ros: the grid's height in the map frame (m)")
+    text = "\n".join(lines) + "\n"
+    write_atomic(path, lambda f: f.write(text.encode()))
+    return path
