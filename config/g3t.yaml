@@ -268,6 +268,28 @@
     relinearize_threshold: 0.01
     # Levenberg-Marquardt iterations of a batch solve.
     batch_max_iterations: 30
+    # Occupancy grid: cell edge (map metres).
+    grid_resolution: 0.05
+    # Occupancy grid: floor height in the map frame, auto (estimated: the lowest dense horizontal layer of
+    # map points below the cameras) or metres as a string, e.g. '-1.2' (on the command line -p
+    # grid_floor_z:="'-1.2'").
+    grid_floor_z: "auto"
+    # Occupancy grid: map points from this height above the floor (m) up to max_height are obstacles;
+    # lower ones are floor a ground robot drives over.
+    grid_min_height: 0.1
+    # Occupancy grid: map points above this height over the floor (m) are not obstacles (what the robot
+    # passes under: Nav2's obstacle layer default, 2 m).
+    grid_max_height: 2.0
+    # Occupancy grid: map points in the height band that make a cell occupied.
+    grid_min_points: 3
+    # Occupancy grid: cast every n-th pixel row and column of the stored chunk pointmaps as a ray (they
+    # hold every 4th image pixel at the default strides).
+    grid_ray_stride: 2
+    # Occupancy grid: azimuth bin of the rays (degrees); per camera and bin only the ray reaching farthest
+    # inside the height band is drawn.
+    grid_ray_angle_deg: 0.5
+    # Occupancy grid: largest side (m); a wider map is cut to this around the cameras.
+    grid_max_size_m: 200.0
     # frame_id of g3t/map, g3t/path, g3t/pose and g3t/grid (z-up; after frame_prefix).
     map_frame_id: "map"
     # Where tf2 exists (a ROS 2 workspace): the robot's odometry frame; when the camera's frame (the

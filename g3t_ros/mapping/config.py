@@ -5,7 +5,8 @@ import dataclasses
 from dataclasses import dataclass
 
 from g3t_ros.mapping.alignment import AlignmentLimits
-from g3t_ros.settings import at_least, from_flat, non_negative, one_of, positive, setting, validate
+from g3t_ros.mapping.grid import GridConfig
+from g3t_ros.settings import at_least, flat_values, from_flat, non_negative, one_of, positive, setting, validate
 
 ROBUST_KERNELS = ("cauchy", "huber", "tukey", "geman_mcclure")  # the pose graph's M-estimators
 
@@ -19,6 +20,7 @@ class MapperConfig:
     ``align_store_max_mb``: over the budget, chunks older than the newest two sequential ones are
     thinned (see ``chunk_store``); ``align_translation`` "cameras" is better when the camera
     mostly rotates in place (e.g. freiburg1_rpy) and worse on hand-held paths that translate.
+    ``grid``: the occupancy grid's parameters (``g3t_ros.mapping.grid``), flat names ``grid_*``.
     """
 
     mode: str = setting("auto", "Pose graph: ga (Sim_y(3), 5 DoF, GA-Procrustes), sim3 (Sim(3), 7 DoF, "
@@ -60,6 +62,7 @@ class MapperConfig:
     segment_anchor_sigma: float = setting(1.0, "Prior sigma anchoring a new, disconnected segment.", positive)
     relinearize_threshold: float = setting(0.01, "iSAM2 relinearisation threshold.", positive)
     batch_max_iterations: int = setting(30, "Levenberg-Marquardt iterations of a batch solve.", at_least(1))
+    grid: GridConfig = dataclasses.field(default_factory=GridConfig)  # the grid_* parameters
 
     def __post_init__(self) -> None:
         validate(self)
@@ -79,7 +82,8 @@ class MapperConfig:
         return from_flat(cls, values)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """{flat parameter name: value}, what ``from_dict`` takes (nested configs flattened)."""
+        return flat_values(self)
 
     def limits(self) -> AlignmentLimits:
         return AlignmentLimits(self.align_min_points, self.align_min_inlier_fraction, self.align_max_residual_rel,

@@ -32,11 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.io.nav2_map import OccupancyGrid
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.mapping.alignment import AlignmentRejected, align_shared_frames, edge_sigmas
 from g3t_ros.mapping.chunk_store import ChunkStore, StoredChunk
 from g3t_ros.mapping.config import MapperConfig
 from g3t_ros.mapping.frames import T_map_world, rigid_from_similarity
+from g3t_ros.mapping.grid import MapGrid
 from g3t_ros.mapping.map_assembly import MapAssembly, chunk_cloud
 from g3t_ros.mapping.persistence import MapperState, export_outputs, load_state, save_state
 from g3t_ros.mapping.pose_graph import TIGHT_PRIOR_SIGMA, PoseGraph
@@ -80,6 +82,7 @@ class Mapper:
         cfg = self.config
         self.store = ChunkStore(round(cfg.align_store_max_mb * 2**20), min_frame_points=cfg.align_min_points)
         self.assembly = MapAssembly(self.config.voxel_size)
+        self.grid_builder = MapGrid(cfg.grid, cfg.map_conf_rel, cfg.map_conf_min)
         self.graph: PoseGraph | None = None
         self.chunk_frame: str | None = None
         self._T_map_world = np.eye(4)
@@ -344,6 +347,13 @@ class Mapper:
         cloud placed by the current chunk poses."""
         xyz, rgb, _ = self.assembly.place(self.chunk_poses())
         return xyz, rgb
+
+    def grid(self) -> OccupancyGrid:
+        """The occupancy grid of the map placed by the current chunk poses (``g3t_ros.mapping.grid``:
+        -1 unknown, 0 free, 100 occupied, row 0 = lowest y, z-up map frame, with its floor_z).  Call
+        it after each optimisation: each chunk's rays are cast once and then follow its pose (see
+        ``MapGrid``); the map points are binned afresh at every call."""
+        return self.grid_builder.refresh(self.store, self.assembly, self.chunk_poses())
 
     def map_packed(self) -> np.ndarray:
         """The fused map as the (M,) x, y, z, rgb float32 record array of a PointCloud2 (rgb holds
