@@ -1,13 +1,13 @@
 """The occupancy grid (g3t_ros.mapping.grid, grid_rays): closed-form answers on hand-built clouds
-and rays, the floor, bad input, the mapper's grid following its chunk poses, persistence.
-Accuracy on a mapped synthetic sequence: test_mapping_grid_accuracy.py."""
+and rays, the floor, bad input, the mapper's grid following its chunk poses, persistence and the
+Nav2 files of export().  Accuracy on a mapped synthetic sequence: test_mapping_grid_accuracy.py."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 from test_mapping_scenes import Scene  # noqa: E402  (test helper module)
 
-from g3t_ros.io.nav2_map import FREE, OCCUPIED, UNKNOWN
+from g3t_ros.io.nav2_map import FREE, OCCUPIED, UNKNOWN, read_nav2_map
 from g3t_ros.mapping.grid import GridConfig, estimate_floor_z, grid_from_rays
 from g3t_ros.mapping.map_assembly import transform_points
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
@@ -259,7 +259,7 @@ def test_a_loop_closure_moves_the_grid_onto_the_walls():
     assert on_walls(closed_grid) >= 0.75 and on_walls(closed_grid) >= on_walls(drifted_grid) + 0.15
 
 
-def test_save_load_gives_the_same_grid(scene, tmp_path):
+def test_save_load_gives_the_same_grid_and_export_writes_the_nav2_files(scene, tmp_path):
     mapper = _mapper(scene.chunks())
     grid = mapper.grid()
     mapper.save(tmp_path / "state")
@@ -269,6 +269,13 @@ def test_save_load_gives_the_same_grid(scene, tmp_path):
     assert regrown.origin_xy_yaw == pytest.approx(grid.origin_xy_yaw) and regrown.floor_z == pytest.approx(
         grid.floor_z, abs=1e-6)
     assert np.mean(regrown.cells == grid.cells) >= 0.999  # poses re-solved on load: last bits may differ
+    paths = mapper.export(tmp_path / "run")
+    assert paths["grid"].name == "map.yaml" and paths["grid_image"].name == "map.pgm"
+    read = read_nav2_map(paths["grid"])
+    exported = mapper.grid()
+    assert np.array_equal(read.cells, exported.cells) and read.resolution == RES
+    assert read.origin_xy_yaw == pytest.approx(exported.origin_xy_yaw) and read.floor_z == pytest.approx(
+        exported.floor_z)
 
 
 def test_camera_chunks_mapped_in_sim3_get_a_grid(scene):

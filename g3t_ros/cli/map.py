@@ -4,7 +4,8 @@ the g3t backend on every frame read (a video's every 5th by default), chunks of 
 shared, loop chunks of 3, gravity-aligned (Sim_y(3)) mapping.
 
 Writes into DIR: ``trajectory.txt`` (TUM, every keyframe's T_map_cam with its source stamp),
-``map.ply`` (binary xyz + rgb, z-up map frame), ``chunks.json`` (per-chunk poses, edges, stats
+``map.ply`` (binary xyz + rgb, z-up map frame), ``map.yaml`` + ``map.pgm`` (the occupancy grid as
+Nav2's map_server reads it), ``chunks.json`` (per-chunk poses, edges, stats
 of mapper and pipeline), ``state/`` (the mapper state, loadable with ``Mapper.load``) and, when
 the source has ground truth, ``groundtruth.txt`` and ``metrics.json`` (``g3t eval``'s metrics,
 Sim(3) alignment by default): over every keyframe's camera pose, and under ``chunk_poses`` the

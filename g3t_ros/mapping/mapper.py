@@ -395,5 +395,6 @@ class Mapper:
         return cls.restore(load_state(directory))
 
     def export(self, directory: str | pathlib.Path) -> dict[str, pathlib.Path]:
-        """Write map.ply, trajectory.txt (TUM, T_map_cam) and chunks.json into ``directory``."""
+        """Write map.ply, map.yaml + map.pgm (the occupancy grid, Nav2 map_server files),
+        trajectory.txt (TUM, T_map_cam) and chunks.json into ``directory``."""
         return export_outputs(self, directory)

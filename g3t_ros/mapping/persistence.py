@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from g3t_ros.io.atomic import replace_directory, write_atomic
+from g3t_ros.io.nav2_map import write_nav2_map
 from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
 from g3t_ros.mapping.chunk_store import StoredChunk
@@ -144,14 +145,16 @@ def chunk_summary(mapper) -> list[dict]:
 
 
 def export_outputs(mapper, directory: str | pathlib.Path) -> dict[str, pathlib.Path]:
-    """map.ply (binary xyz + rgb, map frame), trajectory.txt (TUM, T_map_cam per keyframe with
-    its source stamp) and chunks.json (per-chunk poses, edges and stats)."""
+    """map.ply (binary xyz + rgb, map frame), map.yaml + map.pgm (the occupancy grid as Nav2's
+    map_server reads it, ``g3t_ros.io.nav2_map``), trajectory.txt (TUM, T_map_cam per keyframe
+    with its source stamp) and chunks.json (per-chunk poses, edges and stats)."""
     directory = pathlib.Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    paths = {"map": directory / "map.ply", "trajectory": directory / "trajectory.txt",
-             "chunks": directory / "chunks.json"}
+    paths = {"map": directory / "map.ply", "grid": directory / "map.yaml", "grid_image": directory / "map.pgm",
+             "trajectory": directory / "trajectory.txt", "chunks": directory / "chunks.json"}
     xyz, rgb = mapper.map_cloud()
     write_ply(paths["map"], xyz, rgb)
+    write_nav2_map(paths["grid"], mapper.grid(), image=paths["grid_image"].name)
     traj = mapper.trajectory()
     write_tum_trajectory(paths["trajectory"], traj.stamps_ns, traj.T_world_cam, header="g3t_ros T_map_cam")
     summary = json.dumps({"stats": mapper.stats, "config": mapper.config.to_dict(), "chunks": chunk_summary(mapper)},
