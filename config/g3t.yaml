@@ -285,9 +285,9 @@
     # Occupancy grid: cast every n-th pixel row and column of the stored chunk pointmaps as a ray (they
     # hold every 4th image pixel at the default strides).
     grid_ray_stride: 2
-    # Occupancy grid: azimuth bin of the rays (degrees); per camera and bin only the ray reaching farthest
-    # inside the height band is drawn.
-    grid_ray_angle_deg: 0.5
+    # Occupancy grid: azimuth bin of the rays (degrees; ray_stride 2 casts rays about 0.9 deg apart); per
+    # camera and bin only the ray reaching farthest inside the height band is drawn.
+    grid_ray_angle_deg: 1.0
     # Occupancy grid: largest side (m); a wider map is cut to this around the cameras.
     grid_max_size_m: 200.0
     # frame_id of g3t/map, g3t/path, g3t/pose and g3t/grid (z-up; after frame_prefix).

@@ -95,8 +95,10 @@ def test_floor_is_the_lowest_dense_layer_below_the_cameras():
     walls = np.c_[rng.uniform(-3, 3, (3000, 2)), rng.uniform(-1.2, 1.4, 3000)]
     cloud = np.concatenate([layer(2000, -1.2), layer(800, -0.45), walls, layer(5000, 1.4),  # ceiling: the densest
                             layer(30, -1.9)])  # a few points below the floor (reflections)
-    assert estimate_floor_z(cloud[:, 2], np.array([0.0, 0.1])) == pytest.approx(-1.2, abs=0.005)
-    assert estimate_floor_z(cloud[:, 2], np.zeros(0)) == pytest.approx(-1.2, abs=0.005)  # no cameras: all points
+    assert estimate_floor_z(cloud[:, 2], np.array([0.0, 0.1])) == pytest.approx(-1.2, abs=0.003)
+    assert estimate_floor_z(cloud[:, 2], np.zeros(0)) == pytest.approx(-1.2, abs=0.003)  # no cameras: all points
+    noisy = np.concatenate([layer(4000, -1.2, spread=0.02), walls])  # a depth sensor's floor, 2 cm noise
+    assert estimate_floor_z(noisy[:, 2], np.zeros(1)) == pytest.approx(-1.2, abs=0.005)
     assert estimate_floor_z(np.zeros(0), np.zeros(1)) is None
     assert estimate_floor_z(np.array([np.nan, np.inf]), np.zeros(1)) is None
 

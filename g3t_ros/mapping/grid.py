@@ -20,10 +20,12 @@ layer of map points below the cameras (``estimate_floor_z``).
 
 Chunk frames are gravity-aligned, so an optimisation moves a chunk's points and rays in the map
 only by yaw, translation and scale about the vertical.  ``MapGrid`` (the mapper's) therefore casts
-each chunk's rays once, from the chunk store's pointmaps and camera poses, keeps the 2-D segments,
-and at each refresh only moves them by the change of the chunk's pose; a chunk is cast again when
-its vertical placement (height, tilt, scale) relative to the floor changed by more than half a
-cell at any of its points since.  The map points are binned afresh at each refresh.
+each chunk's rays once, from the chunk store's pointmaps and camera poses, and keeps their 2-D
+segments and the cells they cross; a refresh pastes those cells where the chunk's pose moved
+them by less than a quarter of a cell, draws the moved segments again where it moved them more,
+and casts the chunk again only when its vertical placement (height, tilt, scale) against the
+band changed by more than half a cell at any of its points.  The map points are binned afresh at
+each refresh.
 """
 from __future__ import annotations
 
@@ -37,13 +39,14 @@ import numpy as np
 from g3t_ros.io.nav2_map import FREE, OCCUPIED, UNKNOWN, OccupancyGrid
 from g3t_ros.mapping.chunk_store import ChunkStore, StoredChunk
 from g3t_ros.mapping.grid_rays import FreeRays, cast_free_rays, draw_free_rays
-from g3t_ros.mapping.map_assembly import MapAssembly, confident, transform_points
+from g3t_ros.mapping.map_assembly import MapAssembly, confident, finite_rows, transform_points
 from g3t_ros.settings import at_least, positive, setting, validate
 
 MARGIN_CELLS = 5
 FLOOR_BIN_M = 0.02        # histogram bin of the floor estimate
 FLOOR_PEAK_FRACTION = 0.3  # the floor: the lowest bin holding this fraction of the fullest bin's points
 FLOOR_SEARCH_M = 10.0     # ... among the points at most this far below the lowest camera
+FLOOR_MAX_POINTS = 250_000  # ... of at most this many points, evenly spaced in the cloud
 
 
 def _floor_setting(value: str) -> str | None:
@@ -75,8 +78,9 @@ class GridConfig:
     ray_stride: int = setting(2, "Occupancy grid: cast every n-th pixel row and column of the stored chunk "
                               "pointmaps as a ray (they hold every 4th image pixel at the default strides).",
                               at_least(1))
-    ray_angle_deg: float = setting(0.5, "Occupancy grid: azimuth bin of the rays (degrees); per camera and bin only "
-                                   "the ray reaching farthest inside the height band is drawn.", positive)
+    ray_angle_deg: float = setting(1.0, "Occupancy grid: azimuth bin of the rays (degrees; ray_stride 2 casts rays "
+                                   "about 0.9 deg apart); per camera and bin only the ray reaching farthest inside "
+                                   "the height band is drawn.", positive)
     max_size_m: float = setting(200.0, "Occupancy grid: largest side (m); a wider map is cut to this around the "
                                 "cameras.", positive)
 
@@ -96,36 +100,49 @@ class GridConfig:
 
 
 def estimate_floor_z(z_map: np.ndarray, camera_z: np.ndarray) -> float | None:
-    """The floor's height (map z, metres): among the points below the lowest camera (at most
-    FLOOR_SEARCH_M below it; all points when none is), the lowest FLOOR_BIN_M layer holding
-    FLOOR_PEAK_FRACTION of the fullest layer's points (histogram smoothed over three bins), as the
-    median of the points within a bin of it.  None without finite points."""
+    """The floor's height (map z, metres): among (at most FLOOR_MAX_POINTS evenly spaced of) the
+    points below the lowest camera (at most FLOOR_SEARCH_M below it; without cameras, or no point
+    below them, the lowest FLOOR_SEARCH_M of all points), in a histogram of FLOOR_BIN_M bins
+    smoothed over three, the lowest bin holding FLOOR_PEAK_FRACTION of the fullest one's points,
+    climbed to its peak: the mean of the points within a bin of that peak.  None without finite
+    points."""
     z = np.asarray(z_map, dtype=np.float32).reshape(-1)
-    z = z[np.isfinite(z)]
+    z = z[::-(-len(z) // FLOOR_MAX_POINTS) or 1]
+    if not np.isfinite(z).all():
+        z = z[np.isfinite(z)]
     camera_z = np.asarray(camera_z, dtype=np.float64).reshape(-1)
     camera_z = camera_z[np.isfinite(camera_z)]
     if z.size == 0:
         return None
-    below = z[(z < camera_z.min()) & (z >= camera_z.min() - FLOOR_SEARCH_M)] if camera_z.size else z[:0]
+    below = z[:0]
+    if camera_z.size:
+        top = float(camera_z.min())
+        below = z[(z < top) & (z >= top - FLOOR_SEARCH_M)]
     if below.size == 0:
         below = z[z <= z.min() + FLOOR_SEARCH_M]
     lowest = float(below.min())
-    counts = np.bincount(((below - lowest) / FLOOR_BIN_M).astype(np.int64))
+    bins = ((below - lowest) * (1.0 / FLOOR_BIN_M)).astype(np.int64)
+    counts = np.bincount(bins)
+    sums = np.bincount(bins, weights=below)
     smooth = np.convolve(counts, [0.25, 0.5, 0.25], mode="same")
-    first = int(np.flatnonzero(smooth >= FLOOR_PEAK_FRACTION * smooth.max())[0])
-    centre = lowest + (first + 0.5) * FLOOR_BIN_M
-    return float(np.median(below[np.abs(below - centre) <= FLOOR_BIN_M]))
+    peak = int(np.flatnonzero(smooth >= FLOOR_PEAK_FRACTION * smooth.max())[0])
+    while peak + 1 < len(smooth) and smooth[peak + 1] > smooth[peak]:
+        peak += 1
+    near = slice(max(peak - 1, 0), peak + 2)
+    return float(sums[near].sum() / counts[near].sum())
 
 
 @dataclass(frozen=True)
 class GridLayout:
     """Where the cells are: cell (0, 0)'s outer corner at ``origin_xy`` (map x, y, metres), ``rows``
-    along y and ``cols`` along x of ``resolution`` metres."""
+    along y and ``cols`` along x of ``resolution`` metres; ``cut``: narrower than the points it
+    was made to cover (``max_size_m``)."""
 
     origin_xy: tuple[float, float]
     rows: int
     cols: int
     resolution: float
+    cut: bool = True
 
     @classmethod
     def covering(cls, xy_parts: list[np.ndarray], centre_xy: np.ndarray | None, resolution: float,
@@ -143,7 +160,7 @@ class GridLayout:
         high = np.where(too_wide, centre + max_size_m / 2, high)
         origin = np.floor(low / resolution) * resolution
         cols, rows = np.maximum(np.ceil((high - origin) / resolution - 1e-9), 1).astype(int)
-        return cls((float(origin[0]), float(origin[1])), int(rows), int(cols), float(resolution))
+        return cls((float(origin[0]), float(origin[1])), int(rows), int(cols), float(resolution), bool(too_wide.any()))
 
     def to_cells(self) -> np.ndarray:
         """(2, 3) affine map from map x, y (metres) to continuous (column, row) cell coordinates."""
@@ -151,13 +168,18 @@ class GridLayout:
         return np.array([[1 / r, 0.0, -self.origin_xy[0] / r], [0.0, 1 / r, -self.origin_xy[1] / r]])
 
     def band_counts(self, xyz_map: np.ndarray, band: tuple[float, float]) -> np.ndarray:
-        """(rows, cols) int64: how many of the points (M, 3) with band[0] <= z <= band[1] lie in each cell."""
+        """(rows, cols) int64: how many of the points (M, 3) with band[0] <= z <= band[1] lie in each
+        cell (points off the grid are left out; an uncut layout covers the points it was made for)."""
         z = xyz_map[:, 2]
-        inside = xyz_map[(z >= band[0]) & (z <= band[1])]
-        col = np.floor((inside[:, 0] - self.origin_xy[0]) / self.resolution)
-        row = np.floor((inside[:, 1] - self.origin_xy[1]) / self.resolution)
-        on_grid = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
-        flat = row[on_grid].astype(np.int64) * self.cols + col[on_grid].astype(np.int64)
+        inside = z >= band[0]
+        inside &= z <= band[1]
+        scale = np.float32(1.0 / self.resolution)
+        col = (xyz_map[inside, 0] - np.float32(self.origin_xy[0])) * scale
+        row = (xyz_map[inside, 1] - np.float32(self.origin_xy[1])) * scale
+        if self.cut:
+            on_grid = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
+            col, row = col[on_grid], row[on_grid]
+        flat = row.astype(np.int32) * np.int32(self.cols) + col.astype(np.int32)  # truncation = floor here
         return np.bincount(flat, minlength=self.rows * self.cols).reshape(self.rows, self.cols)
 
     def grid(self, counts: np.ndarray | None, free: np.ndarray | None, min_points: int,
@@ -179,9 +201,9 @@ def grid_from_rays(xyz_map: np.ndarray, origins: np.ndarray, endpoints: np.ndarr
     rays from ``origins`` (V, 3) to ``endpoints`` (N, 3) (``origin_of`` (N,): each ray's origin).
     What ``MapGrid.refresh`` computes from a mapper, for clouds of any other source (a ground
     truth from exact depth)."""
-    xyz_map = _finite_rows(np.asarray(xyz_map, np.float32).reshape(-1, 3))
+    xyz_map = _finite_points(np.asarray(xyz_map, np.float32).reshape(-1, 3))
     origins = np.asarray(origins, np.float32).reshape(-1, 3)
-    cameras = _finite_rows(origins)
+    cameras = _finite_points(origins)
     floor_z = config.given_floor_z
     if floor_z is None:
         floor_z = estimate_floor_z(xyz_map[:, 2], cameras[:, 2])
@@ -196,8 +218,13 @@ def grid_from_rays(xyz_map: np.ndarray, origins: np.ndarray, endpoints: np.ndarr
     return layout.grid(layout.band_counts(xyz_map, band), free, config.min_points, floor_z)
 
 
-def _finite_rows(xyz: np.ndarray) -> np.ndarray:
-    return xyz if np.isfinite(xyz).all() else xyz[np.isfinite(xyz).all(axis=1)]
+def _squared_norms(xyz: np.ndarray) -> np.ndarray:
+    return xyz[:, 0] ** 2 + xyz[:, 1] ** 2 + xyz[:, 2] ** 2
+
+
+def _finite_points(xyz: np.ndarray) -> np.ndarray:
+    """The rows of (M, 3) points with finite coordinates (the array itself when all are)."""
+    return xyz if np.isfinite(xyz).all() else xyz[finite_rows(xyz)]
 
 
 def _centre(xyz: np.ndarray) -> np.ndarray | None:
@@ -259,8 +286,8 @@ class MapGrid:
         poses = {cid: np.asarray(T, np.float64) for cid, T in T_map_chunk.items() if np.isfinite(T).all()}
         chunks = {cid: c for cid, c in sorted(store.chunks.items()) if cid in poses and c.kind == "sequential"}
         self._cast = {cid: cast for cid, cast in self._cast.items() if cid in chunks}
-        xyz_map = _finite_rows(assembly.xyz(poses))
-        cameras = _finite_rows(np.concatenate(
+        xyz_map = _finite_points(assembly.xyz(poses))
+        cameras = _finite_points(np.concatenate(
             [transform_points(poses[cid], c.T_chunk_cam[:, :3, 3].astype(np.float32)) for cid, c in chunks.items()])
             if chunks else np.zeros((0, 3), np.float32))
         lap("place_ms")
@@ -316,52 +343,57 @@ class MapGrid:
         endpoints = points[keep]
         rays = cast_free_rays(transform_points(T, centres), transform_points(T, endpoints), origin_of, band, floor_z,
                               cfg.resolution, math.radians(cfg.ray_angle_deg))
-        radius = float(np.sqrt(max((endpoints.astype(np.float64) ** 2).sum(axis=1).max(initial=0.0),
-                                   (centres.astype(np.float64) ** 2).sum(axis=1).max(initial=0.0))))
-        cast = _CastChunk(T.copy(), band[0], radius, T.copy(), rays, None, None)
-        self._draw(cast, T, rays)
-        return cast
+        radius = float(np.sqrt(max(_squared_norms(endpoints).max(initial=0.0),
+                                   _squared_norms(centres).max(initial=0.0))))
+        return _CastChunk(T.copy(), band[0], radius, T.copy(), rays, *self._raster(rays))
 
-    def _draw(self, cast: _CastChunk, T: np.ndarray, rays: FreeRays | None = None) -> None:
-        """Place the chunk's segments by pose T (``rays``: already there) and draw its raster."""
-        if rays is None:
-            rays = cast.rays.moved((T @ np.linalg.inv(cast.T_drawn))[:2, [0, 1, 3]])
-        layout = GridLayout.covering([rays.origins, rays.starts, rays.ends], None, self.config.resolution, np.inf,
-                                     margin_cells=1)
+    def _draw(self, cast: _CastChunk, T: np.ndarray) -> None:
+        """Move the chunk's segments to pose T and draw its cells there."""
+        cast.rays = cast.rays.moved((T @ np.linalg.inv(cast.T_drawn))[:2, [0, 1, 3]])
+        cast.layout, cast.free = self._raster(cast.rays)
+        cast.T_drawn = T.copy()
+
+    def _raster(self, rays: FreeRays) -> tuple[GridLayout, np.ndarray]:
+        """(layout, uint8 cells) of map-aligned cells covering ``rays``, 1 where a segment crosses."""
+        layout = GridLayout.covering([rays.origins, rays.ends], None, self.config.resolution, np.inf, margin_cells=1)
         free = np.zeros((layout.rows, layout.cols), np.uint8)
         draw_free_rays(free, rays, layout.to_cells())
-        cast.T_drawn, cast.rays, cast.layout, cast.free = T.copy(), rays, layout, free
+        return layout, free
+
+
+def _corners_moved(layout: GridLayout, A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(corners, corners moved) (4, 2): map x, y of the layout's outer corners, and the same
+    through the 2-D affine map A (2, 3)."""
+    corners = np.array([[0.0, 0.0], [layout.cols, 0.0], [0.0, layout.rows], [layout.cols, layout.rows]])
+    corners = corners * layout.resolution + layout.origin_xy
+    return corners, corners @ A[:, :2].T + A[:, 2]
 
 
 def _shift_cells(cast: _CastChunk, T: np.ndarray) -> float:
-    """A bound on how far (cells) pose T moves the chunk's drawn cells in x, y from where they were drawn."""
-    A = (T @ np.linalg.inv(cast.T_drawn))[:2, [0, 1, 3]]
-    src = cast.layout
-    corners = np.array([[0.0, 0.0], [src.cols, 0.0], [0.0, src.rows], [src.cols, src.rows]]) * src.resolution
-    corners = corners + src.origin_xy
-    return float(np.abs(corners @ A[:, :2].T + A[:, 2] - corners).max() / src.resolution)
+    """How far (cells) pose T moves the chunk's drawn cells in x, y from where they were drawn
+    (the farthest-moved corner of their raster)."""
+    corners, moved = _corners_moved(cast.layout, (T @ np.linalg.inv(cast.T_drawn))[:2, [0, 1, 3]])
+    return float(np.abs(moved - corners).max() / cast.layout.resolution)
 
 
 def _paste(free: np.ndarray, layout: GridLayout, cast: _CastChunk, move: np.ndarray) -> None:
     """OR a chunk's drawn free cells, moved in x, y by ``move`` (4, 4: its pose now times the
     inverse of its pose when drawn), into ``free`` (cells of ``layout``), nearest cell."""
-    A = move[:2, [0, 1, 3]]  # map xy at the cast -> map xy now
+    A = move[:2, [0, 1, 3]]  # map xy when drawn -> map xy now
     src = cast.layout
-    corners = np.array([[0.0, 0.0], [src.cols, 0.0], [0.0, src.rows], [src.cols, src.rows]]) * src.resolution
-    corners_now = (corners + src.origin_xy) @ A[:, :2].T + A[:, 2]
-    cells = (corners_now - layout.origin_xy) / layout.resolution
+    cells = (_corners_moved(src, A)[1] - layout.origin_xy) / layout.resolution
     c0, r0 = np.maximum(np.floor(cells.min(axis=0)).astype(int), 0)
     c1, r1 = np.minimum(np.ceil(cells.max(axis=0)).astype(int), [layout.cols, layout.rows])
     if c1 <= c0 or r1 <= r0:
         return
-    # destination pixel (x, y) of the ROI -> map xy now -> map xy at the cast -> source pixel
+    # destination pixel (x, y) of the ROI -> map xy now -> map xy when drawn -> source pixel
     res_dst, res_src = layout.resolution, src.resolution
     dst_to_now = np.array([[res_dst, 0.0, layout.origin_xy[0] + (c0 + 0.5) * res_dst],
                            [0.0, res_dst, layout.origin_xy[1] + (r0 + 0.5) * res_dst], [0.0, 0.0, 1.0]])
-    now_to_cast = np.linalg.inv(np.vstack([A, [0.0, 0.0, 1.0]]))
-    cast_to_src = np.array([[1 / res_src, 0.0, -src.origin_xy[0] / res_src - 0.5],
-                            [0.0, 1 / res_src, -src.origin_xy[1] / res_src - 0.5], [0.0, 0.0, 1.0]])
-    M = (cast_to_src @ now_to_cast @ dst_to_now)[:2]
+    now_to_drawn = np.linalg.inv(np.vstack([A, [0.0, 0.0, 1.0]]))
+    drawn_to_src = np.array([[1 / res_src, 0.0, -src.origin_xy[0] / res_src - 0.5],
+                             [0.0, 1 / res_src, -src.origin_xy[1] / res_src - 0.5], [0.0, 0.0, 1.0]])
+    M = (drawn_to_src @ now_to_drawn @ dst_to_now)[:2]
     moved = cv2.warpAffine(cast.free, M, (int(c1 - c0), int(r1 - r0)), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     np.bitwise_or(free[r0:r1, c0:c1], moved, out=free[r0:r1, c0:c1])

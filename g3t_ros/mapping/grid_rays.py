@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from g3t_ros.mapping.map_assembly import finite_rows
+
 SHIFT = 4  # fractional bits of the coordinates handed to cv2.polylines (1/16 cell)
 _MAX_CELL = float(1 << 26)  # cell coordinates are clipped to +-this before the fixed-point cast
 
@@ -68,7 +70,7 @@ def cast_free_rays(origins: np.ndarray, endpoints: np.ndarray, origin_of: np.nda
     origin_of = np.asarray(origin_of, dtype=np.int64).reshape(-1)
     lo, hi = float(band[0]), float(band[1])
     fan = (origins[:, 2] >= lo) & (origins[:, 2] <= hi)
-    ok = np.all(np.isfinite(endpoints), axis=1) & np.all(np.isfinite(origins), axis=1)[origin_of]
+    ok = finite_rows(endpoints) & finite_rows(origins)[origin_of]
     if not ok.all():
         endpoints, origin_of = endpoints[ok], origin_of[ok]
     o = origins[origin_of]
