@@ -14,6 +14,7 @@ BENCHMARKS = {
     "backend": "rgbd backend time per 25-frame chunk at 640x480",
     "delivery": "how much of a 30 Hz RGB-D stream reaches another process, with and without g3t_ros's DDS profile",
     "graph": "iSAM2 update per chunk on a 1,000-chunk graph; batch solve of 300 chunks",
+    "grid": "occupancy grid refresh of a 1-million-point map: unchanged, after a loop closure, all chunks cast",
     "map": "re-placing and packing a 1-million-point map",
     "model": "G3T / VGGT network time and peak memory",
     "realism": "the Kinect-like synthetic sensor against freiburg1_rpy: error budget per 100 deg of motion",
