@@ -7,7 +7,8 @@ side in 10 columns 5 m apart.  Each keyframe keeps a 120 x 160 pointmap (a 640 x
 mapper's default 4-pixel stride: ray_stride 2 casts 4,800 rays a keyframe), and each chunk cloud
 ``--points / --chunks`` points.  Timed, each with its parts (``place``: the map points and cameras
 into the map frame; ``floor``; ``obstacles``: layout and bincount; ``cast``; ``draw``; ``paste``;
-``total``), median of ``--repeats``:
+``total``; ``total_cpu_ms``: this process's CPU time, which a busy machine does not inflate), median
+of ``--repeats``:
 
 * ``first``: the first refresh, every chunk cast (once);
 * ``unchanged``: nothing moved;
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import time
 
 import numpy as np
 
@@ -109,13 +111,15 @@ def measure(args: argparse.Namespace) -> dict:
     out: dict = {}
 
     def run(name: str, pose_sets: list[dict]) -> None:
-        refreshes = []
+        refreshes, cpu_ms = [], []
         for p in pose_sets:
+            cpu = time.process_time()
             cells = grid.refresh(store, assembly, p).cells
+            cpu_ms.append((time.process_time() - cpu) * 1e3)
             refreshes.append(dict(grid.last_refresh))
         parts = {k: statistics.median(r["timings"].get(k, 0.0) for r in refreshes)
                  for k in refreshes[0]["timings"]}
-        out[name] = {**{k: round(v, 2) for k, v in parts.items()},
+        out[name] = {**{k: round(v, 2) for k, v in parts.items()}, "total_cpu_ms": round(statistics.median(cpu_ms), 2),
                      "chunks_cast": refreshes[-1]["chunks_cast"], "chunks_drawn": refreshes[-1]["chunks_drawn"]}
         out["occupied_cells"], out["free_cells"] = int((cells == 100).sum()), int((cells == 0).sum())
 

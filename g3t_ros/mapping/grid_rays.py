@@ -76,33 +76,26 @@ def cast_free_rays(origins: np.ndarray, endpoints: np.ndarray, origin_of: np.nda
     o = origins[origin_of]
     d = endpoints - o
     length_xy = np.hypot(d[:, 0], d[:, 1])
-    z0, dz, z1 = o[:, 2], d[:, 2], endpoints[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_lo, t_hi = (lo - z0) / dz, (hi - z0) / dz
-        flat_inside = (dz == 0) & (z0 >= lo) & (z0 <= hi)
-        enter = np.where(dz > 0, t_lo, np.where(dz < 0, t_hi, np.where(flat_inside, 0.0, np.inf)))
-        leave = np.where(dz > 0, t_hi, np.where(dz < 0, t_lo, np.where(flat_inside, 1.0, -np.inf)))
-        one_cell_short = 1.0 - resolution / length_xy
-    t0 = np.maximum(enter, 0.0)
-    t1 = np.minimum(leave, 1.0)
-    on_floor = np.abs(z1 - floor_z) < lo - floor_z
-    in_band = (z1 >= lo) & (z1 <= hi) & ~on_floor
-    t1 = np.where(on_floor, 1.0, np.where(in_band, np.minimum(t1, one_cell_short), t1))
-    dist0, dist1 = t0 * length_xy, t1 * length_xy
-    keep = (dist1 > dist0) & (length_xy > 0)
-    if not keep.any():
-        none = np.zeros((0, 2), np.float32)
-        return FreeRays(origins[:, :2].copy(), fan, none, none, np.zeros(0, np.int64))
+    z0, z1 = o[:, 2], endpoints[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):  # a level ray: +-inf inside / outside, NaN on the edge
+        inverse_dz = np.float32(1.0) / d[:, 2]
+        t_lo, t_hi = (lo - z0) * inverse_dz, (hi - z0) * inverse_dz
+    dist0 = np.maximum(np.minimum(t_lo, t_hi), 0.0) * length_xy  # where the ray enters the band, 2-D
+    dist1 = np.minimum(np.maximum(t_lo, t_hi), 1.0) * length_xy  # ... and where it leaves it
+    in_band = (z1 >= lo) & (z1 <= hi)
+    np.copyto(dist1, np.minimum(dist1, length_xy - resolution), where=in_band)  # one cell short of an obstacle
+    np.copyto(dist1, length_xy, where=np.abs(z1 - floor_z) < lo - floor_z)  # to its end on the floor
+    keep = dist1 > dist0
     idx = np.flatnonzero(keep)
     dx, dy, dist0, dist1 = d[idx, 0], d[idx, 1], dist0[idx], dist1[idx]
     bins = max(int(np.ceil(2 * np.pi / angle_step)), 1)
-    azimuth_bin = np.minimum(((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * bins).astype(np.int64), bins - 1)
+    azimuth_bin = np.minimum(((np.arctan2(dy, dx) + np.pi) * (bins / (2 * np.pi))).astype(np.int64), bins - 1)
     key = origin_of[idx] * bins + azimuth_bin
     farthest = np.full(len(origins) * bins, -np.inf, np.float32)
-    np.maximum.at(farthest, key, dist1.astype(np.float32))
+    np.maximum.at(farthest, key, dist1)
     nearest = np.full(len(origins) * bins, np.inf, np.float32)
-    np.minimum.at(nearest, key, dist0.astype(np.float32))
-    winners = np.flatnonzero(dist1.astype(np.float32) == farthest[key])
+    np.minimum.at(nearest, key, dist0)
+    winners = np.flatnonzero(dist1 == farthest[key])
     keys, first = np.unique(key[winners], return_index=True)  # one ray per key, keys ascending
     rep = winners[first]
     unit = np.stack([dx[rep], dy[rep]], axis=1) / length_xy[idx[rep], None]
@@ -130,7 +123,8 @@ def draw_free_rays(image: np.ndarray, rays: FreeRays, to_cells: np.ndarray) -> N
         zigzag = np.empty((2 * len(of), 2), np.int32)
         zigzag[0::2] = fixed(rays.origins[of])
         zigzag[1::2] = fixed(rays.ends[fan_segment])
-        polylines = np.split(zigzag, 2 * (np.flatnonzero(np.diff(of)) + 1))
+        cuts = (2 * (np.flatnonzero(np.diff(of)) + 1)).tolist()
+        polylines = [zigzag[a:b] for a, b in zip([0, *cuts], [*cuts, len(zigzag)])]  # np.split: 5x slower
         cv2.polylines(image, polylines, False, 1, 1, cv2.LINE_8, SHIFT)
     if not fan_segment.all():
         segments = np.stack([fixed(rays.starts[~fan_segment]), fixed(rays.ends[~fan_segment])], axis=1)
