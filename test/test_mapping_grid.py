@@ -257,7 +257,7 @@ def test_a_loop_closure_moves_the_grid_onto_the_walls():
     closed_grid = drifted.grid()  # the same mapper: its cached rays move with the optimised poses
     print(f"occupied cells on the walls: {on_walls(drifted_grid):.3f} drifting, {on_walls(closed_grid):.3f} "
           "after the loop closure")
-    # measured 0.57 -> 0.80 (the loop halves the trajectory error; chunk noise and scale errors stay)
+    # measured 0.59 -> 0.80 (the loop halves the trajectory error; chunk noise and scale errors stay)
     assert on_walls(closed_grid) >= 0.75 and on_walls(closed_grid) >= on_walls(drifted_grid) + 0.15
 
 

@@ -180,7 +180,7 @@ def test_the_grid_of_a_mapped_sequence_meets_the_targets(mapped):
     assert exact_on_structure >= 0.99  # the reference itself
     assert len(observed) >= 300 and len(occupied_world) >= 300
     assert precision >= 0.9   # 1.000 measured
-    assert recall >= 0.7      # 0.928 measured
-    assert marked_free <= 0.05  # 0.028 measured
+    assert recall >= 0.7      # 0.922 measured
+    assert marked_free <= 0.05  # 0.033 measured
     assert on_free >= 0.9     # 1.000 measured
     assert free_in_solid <= 0.01  # 0.003 measured
