@@ -45,6 +45,10 @@
       # Most PnP-RANSAC iterations of a registration (OpenCV stops at 99.9 % confidence: a well-matched
       # pair takes a few dozen).
       ransac_iters: 100
+      # A registration keeping fewer than keyframe_inliers inliers, but at least min_inliers / 3, is
+      # solved again with up to this many PnP-RANSAC iterations (a low inlier ratio, which ransac_iters
+      # cuts short); 0: never.
+      ransac_retry_iters: 1000
       # Most PnP-RANSAC iterations of the bridge between a loop chunk's halves (30 % inliers or fewer:
       # about 850 draws for 99.9 %).
       loop_ransac_iters: 1000
@@ -268,27 +272,30 @@
     relinearize_threshold: 0.01
     # Levenberg-Marquardt iterations of a batch solve.
     batch_max_iterations: 30
-    # Occupancy grid: cell edge (map metres).
+    # Occupancy grid: cell edge (map metres). [live: may be set while the node runs]
     grid_resolution: 0.05
     # Occupancy grid: floor height in the map frame, auto (estimated: the lowest dense horizontal layer of
     # map points below the cameras) or metres as a string, e.g. '-1.2' (on the command line -p
-    # grid_floor_z:="'-1.2'").
+    # grid_floor_z:="'-1.2'"). [live: may be set while the node runs]
     grid_floor_z: "auto"
     # Occupancy grid: map points from this height above the floor (m) up to max_height are obstacles;
-    # lower ones are floor a ground robot drives over.
+    # lower ones are floor a ground robot drives over. [live: may be set while the node runs]
     grid_min_height: 0.1
     # Occupancy grid: map points above this height over the floor (m) are not obstacles (what the robot
-    # passes under: Nav2's obstacle layer default, 2 m).
+    # passes under: Nav2's obstacle layer default, 2 m). [live: may be set while the node runs]
     grid_max_height: 2.0
-    # Occupancy grid: map points in the height band that make a cell occupied.
+    # Occupancy grid: map points in the height band that make a cell occupied. [live: may be set while the
+    # node runs]
     grid_min_points: 3
     # Occupancy grid: cast every n-th pixel row and column of the stored chunk pointmaps as a ray (they
-    # hold every 4th image pixel at the default strides).
+    # hold every 4th image pixel at the default strides). [live: may be set while the node runs]
     grid_ray_stride: 2
     # Occupancy grid: azimuth bin of the rays (degrees; ray_stride 2 casts rays about 0.9 deg apart); per
-    # camera and bin only the ray reaching farthest inside the height band is drawn.
+    # camera and bin only the ray reaching farthest inside the height band is drawn. [live: may be set
+    # while the node runs]
     grid_ray_angle_deg: 1.0
-    # Occupancy grid: largest side (m); a wider map is cut to this around the cameras.
+    # Occupancy grid: largest side (m); a wider map is cut to this around the cameras. [live: may be set
+    # while the node runs]
     grid_max_size_m: 200.0
     # frame_id of g3t/map, g3t/path, g3t/pose and g3t/grid (z-up; after frame_prefix).
     map_frame_id: "map"

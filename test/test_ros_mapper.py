@@ -134,3 +134,64 @@ def test_mapper_node_reads_the_shipped_params_file(ros_env, tmp_path):
     # The YAML is read by rcl; the command-line override still fails validation with one message.
     assert result.returncode == 2, result.stderr
     assert "mode='bogus' must be one of 'ga', 'sim3', 'auto'" in result.stderr
+
+
+def test_mapper_node_publishes_the_grid_and_takes_live_grid_parameters(ros_env, tmp_path):
+    """The latched g3t/grid: the surface 2 m ahead is occupied, the cameras' cells and the space
+    between them and it free (floor given at -0.5 m).  A live grid_resolution is applied at once
+    (a new grid at 0.1 m); a band whose bottom would be above its top is refused with the reason."""
+    import rclpy
+    from nav_msgs.msg import OccupancyGrid, Path
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import String
+
+    from g3t_ros.ros import convert
+    from g3t_ros.ros.runtime import reliable_qos
+
+    chunks, _, _ = rh.scene_chunks()
+    proc = rh.start_node("mapper_node", ros_env, tmp_path / "mapper.log",
+                         {"save_dir": str(tmp_path / "saved"), "grid_floor_z": "-0.5"})
+    rclpy.init()
+    node = rclpy.create_node("grid_listener")
+    try:
+        pubs = {"points": node.create_publisher(PointCloud2, "/g3t/chunk/points", reliable_qos(10, latched=True)),
+                "poses": node.create_publisher(Path, "/g3t/chunk/poses", reliable_qos(10, latched=True)),
+                "info": node.create_publisher(String, "/g3t/chunk/info", reliable_qos(10, latched=True))}
+        grids = []
+        node.create_subscription(OccupancyGrid, "/g3t/grid", grids.append, reliable_qos(1, latched=True))
+        rh.spin_until(node, lambda: all(p.get_subscription_count() for p in pubs.values()), 30, "mapper_node", [proc])
+        for pred in chunks:
+            pubs["info"].publish(convert.chunk_info_msg(pred))
+            pubs["poses"].publish(convert.chunk_poses_msg(pred))
+            pubs["points"].publish(convert.chunk_cloud_msg(pred))
+        rh.spin_until(node, lambda: grids and len(grids) >= 3, 30, "a grid per mapped chunk", [proc])
+        grid = grids[-1]
+        cells = np.array(grid.data, np.int8).reshape(grid.info.height, grid.info.width)
+        res, ox, oy = grid.info.resolution, grid.info.origin.position.x, grid.info.origin.position.y
+        assert grid.header.frame_id == "map" and res == pytest.approx(0.05)
+        assert grid.info.origin.position.z == pytest.approx(-0.5)
+
+        def cell(x, y):
+            return cells[int((y - oy) // res), int((x - ox) // res)]
+
+        assert cell(2.0, -0.45) == 100  # the surface ahead of the cameras
+        assert cell(0.02, -0.45) == 0 and cell(1.0, -0.45) == 0  # a camera's cell, and the space it saw across
+        client = node.create_client(SetParameters, "/mapper_node/set_parameters")
+        rh.spin_until(node, client.service_is_ready, 20, "set_parameters", [proc])
+        for name, value in (("grid_resolution", 0.1), ("grid_min_height", 3.0)):
+            request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+            future = client.call_async(request)
+            rh.spin_until(node, future.done, 20, f"setting {name}", [proc])
+            results = future.result().results
+            if name == "grid_resolution":
+                assert results[0].successful
+                rh.spin_until(node, lambda: grids[-1].info.resolution == pytest.approx(0.1), 30, "a 0.1 m grid", [proc])
+            else:
+                assert not results[0].successful and "min_height" in results[0].reason
+    finally:
+        node.destroy_node()
+        rclpy.shutdown()
+        rc = rh.stop_node(proc)
+    assert rc == 0, (tmp_path / "mapper.log").read_text()[-3000:]

@@ -61,28 +61,29 @@ def _floor_setting(value: str) -> str | None:
 
 @dataclass
 class GridConfig:
-    """Occupancy-grid parameters (the mapper's ``grid_*`` parameters; see the module docstring)."""
+    """Occupancy-grid parameters (the mapper's ``grid_*`` parameters; see the module docstring).  All
+    are live: a running mapper node builds its grid afresh with new values."""
 
-    resolution: float = setting(0.05, "Occupancy grid: cell edge (map metres).", positive)
+    resolution: float = setting(0.05, "Occupancy grid: cell edge (map metres).", positive, live=True)
     floor_z: str = setting("auto", "Occupancy grid: floor height in the map frame, auto (estimated: the lowest "
                            "dense horizontal layer of map points below the cameras) or metres as a string, e.g. "
-                           "'-1.2' (on the command line -p grid_floor_z:=\"'-1.2'\").", _floor_setting)
+                           "'-1.2' (on the command line -p grid_floor_z:=\"'-1.2'\").", _floor_setting, live=True)
     min_height: float = setting(0.1, "Occupancy grid: map points from this height above the floor (m) up to "
                                 "max_height are obstacles; lower ones are floor a ground robot drives over.",
-                                positive)
+                                positive, live=True)
     max_height: float = setting(2.0, "Occupancy grid: map points above this height over the floor (m) are not "
                                 "obstacles (what the robot passes under: Nav2's obstacle layer default, 2 m).",
-                                positive)
+                                positive, live=True)
     min_points: int = setting(3, "Occupancy grid: map points in the height band that make a cell occupied.",
-                              at_least(1))
+                              at_least(1), live=True)
     ray_stride: int = setting(2, "Occupancy grid: cast every n-th pixel row and column of the stored chunk "
                               "pointmaps as a ray (they hold every 4th image pixel at the default strides).",
-                              at_least(1))
+                              at_least(1), live=True)
     ray_angle_deg: float = setting(1.0, "Occupancy grid: azimuth bin of the rays (degrees; ray_stride 2 casts rays "
                                    "about 0.9 deg apart); per camera and bin only the ray reaching farthest inside "
-                                   "the height band is drawn.", positive)
+                                   "the height band is drawn.", positive, live=True)
     max_size_m: float = setting(200.0, "Occupancy grid: largest side (m); a wider map is cut to this around the "
-                                "cameras.", positive)
+                                "cameras.", positive, live=True)
 
     def __post_init__(self) -> None:
         validate(self)

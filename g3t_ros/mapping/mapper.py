@@ -38,7 +38,7 @@ from g3t_ros.mapping.alignment import AlignmentRejected, align_shared_frames, ed
 from g3t_ros.mapping.chunk_store import ChunkStore, StoredChunk
 from g3t_ros.mapping.config import MapperConfig
 from g3t_ros.mapping.frames import T_map_world, rigid_from_similarity
-from g3t_ros.mapping.grid import MapGrid
+from g3t_ros.mapping.grid import GridConfig, MapGrid
 from g3t_ros.mapping.map_assembly import MapAssembly, chunk_cloud
 from g3t_ros.mapping.persistence import MapperState, export_outputs, load_state, save_state
 from g3t_ros.mapping.pose_graph import TIGHT_PRIOR_SIGMA, PoseGraph
@@ -354,6 +354,12 @@ class Mapper:
         it after each optimisation: each chunk's rays are cast once and then follow its pose (see
         ``MapGrid``); the map points are binned afresh at every call."""
         return self.grid_builder.refresh(self.store, self.assembly, self.chunk_poses())
+
+    def set_grid_config(self, grid: GridConfig) -> None:
+        """New grid parameters; the grid's cached parts are dropped (the next ``grid()`` builds
+        it afresh from the store)."""
+        self.config.grid = grid
+        self.grid_builder = MapGrid(grid, self.config.map_conf_rel, self.config.map_conf_min)
 
     def map_packed(self) -> np.ndarray:
         """The fused map as the (M,) x, y, z, rgb float32 record array of a PointCloud2 (rgb holds

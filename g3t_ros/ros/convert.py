@@ -190,6 +190,20 @@ def path_msg(stamps_ns: np.ndarray, T: np.ndarray, frame_id: str, header_stamp_n
                 poses=[pose_stamped(T_i, int(s), frame_id) for s, T_i in zip(stamps_ns, T)])
 
 
+def occupancy_grid_msg(grid, frame_id: str, stamp_ns: int):
+    """``g3t_ros.io.nav2_map.OccupancyGrid`` -> nav_msgs/OccupancyGrid: data row-major from the
+    origin cell (row 0 = lowest y), -1 unknown, 0 free, 100 occupied; origin = the corner of cell
+    (0, 0) at the floor's height (0 when unknown), rotated by the grid's yaw about z."""
+    from nav_msgs.msg import MapMetaData, OccupancyGrid
+
+    rows, cols = grid.cells.shape
+    info = MapMetaData(map_load_time=ns_to_stamp(stamp_ns), resolution=float(grid.resolution), width=int(cols),
+                       height=int(rows), origin=pose_msg(grid.T_map_grid(grid.floor_z or 0.0)))
+    msg = OccupancyGrid(header=make_header(stamp_ns, frame_id), info=info)
+    msg.data = array.array("b", np.ascontiguousarray(grid.cells, dtype=np.int8).tobytes())  # 30x faster than a list
+    return msg
+
+
 def path_to_arrays(msg) -> tuple[np.ndarray, np.ndarray]:
     """nav_msgs/Path -> ((N,) int64 stamps, (N, 4, 4) float64 poses)."""
     stamps = np.array([stamp_to_ns(p.header.stamp) for p in msg.poses], dtype=np.int64)

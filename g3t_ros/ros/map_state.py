@@ -16,8 +16,10 @@ import numpy as np
 
 from g3t_ros.allocator import release_free_heap
 from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.io.nav2_map import OccupancyGrid
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.mapping.durable import DurableState
+from g3t_ros.mapping.grid import GridConfig
 from g3t_ros.mapping.mapper import ChunkReport, Mapper, MapperConfig
 
 
@@ -81,6 +83,16 @@ class MapState:
     def map_cloud(self) -> tuple[np.ndarray, np.ndarray]:
         with self._lock:
             return self.mapper.map_cloud()
+
+    def grid(self) -> OccupancyGrid:
+        """The occupancy grid placed by the current chunk poses (cached parts reused)."""
+        with self._lock:
+            return self.mapper.grid()
+
+    def set_grid_config(self, grid: GridConfig) -> None:
+        """New grid parameters (the grid is then built afresh at the next ``grid()``)."""
+        with self._lock:
+            self.mapper.set_grid_config(grid)
 
     def save(self, out: pathlib.Path) -> int:
         """Final batch optimisation, then map.ply, trajectory.txt, chunks.json and the mapper state

@@ -9,6 +9,8 @@ dropped, ``chunks_dropped``); a worker thread (g3t_ros.ros.worker) runs
 assembly) and publishes (g3t_ros.ros.outputs)
 
 * ``g3t/map``  PointCloud2 x, y, z, rgb in ``frame_prefix`` + ``map_frame_id`` (z-up), RELIABLE + TRANSIENT_LOCAL;
+* ``g3t/grid`` nav_msgs/OccupancyGrid at floor height (``g3t_ros.mapping.grid``), latched, with
+  every map (its ``grid_*`` parameters are live: a set builds it afresh and publishes it again);
 * ``g3t/path`` nav_msgs/Path of every keyframe's optimised camera pose, latched;
 * ``g3t/pose`` PoseStamped, the newest keyframe's camera pose;
 * ``g3t/mapper/status`` std_msgs/String JSON counters, and ``/diagnostics`` (g3t_ros.ros.status).
@@ -45,7 +47,7 @@ from g3t_ros.ros.convert import chunk_from_messages
 from g3t_ros.ros.counters import Counts, MapperCounter, NodeCounter
 from g3t_ros.ros.map_state import MapState
 from g3t_ros.ros.outputs import MapOutput
-from g3t_ros.ros.params import MAPPER_PARAMS, apply_live, config_of, declare
+from g3t_ros.ros.params import MAPPER_PARAMS, apply_live, config_of, config_problems, declare
 from g3t_ros.ros.runtime import ServiceOffload, reliable_qos, spin_node, steady_clock, subscription_events
 from g3t_ros.ros.status import StatusReporter
 from g3t_ros.ros.tf import MapTf
@@ -91,7 +93,7 @@ class MapperNode(Node):
         self._offload.create_service(Trigger, "~/reset", self._on_reset)
         self._offload.create_service(Trigger, "~/save_map", self._on_save)
         self.create_timer(1.0, self._on_timer, clock=steady_clock())
-        apply_live(self, MAPPER_PARAMS)
+        apply_live(self, MAPPER_PARAMS, self._on_live_parameter, config_problems(MapperConfig))
         self.get_logger().info(f"mode {p['mode']}, voxel {p['voxel_size']}, map frame {p['map_frame_id']}, "
                                f"saving to {pathlib.Path(p['save_dir']).resolve()}")
         self._log_recovery()
@@ -151,6 +153,13 @@ class MapperNode(Node):
             self._skip(NodeCounter.QOS_INCOMPATIBLE, f"a publisher on {topic} offers QoS incompatible with "
                        f"this node's (reliable, transient local; {policy}): it sends this node nothing")
 
+    def _on_live_parameter(self, name: str) -> None:
+        """A grid parameter set while running: the grid is built afresh and published again, in
+        turn on the worker thread (a first build of a large map takes a while)."""
+        if name.startswith("grid_"):
+            self._map.set_grid_config(mapper_config(self.p).grid)
+            self._worker.run_in_turn(self._publish_grid, 0.0)  # queued, not awaited
+
     def _on_state_write_error(self, text: str) -> None:
         with self._lock:
             self._skip(NodeCounter.STATE_WRITE_ERRORS, text)
@@ -183,9 +192,14 @@ class MapperNode(Node):
             self._tf.publish(trajectory.T_world_cam[-1], int(trajectory.stamps_ns[-1]), self._camera_frame)
 
     def _publish_map(self) -> None:
+        """The map and its occupancy grid (both follow every optimisation)."""
         self._output.publish_map(*self._map.map_cloud(), self._map.newest_stamp)
         with self._lock:
             self.counters.add(MapperCounter.MAPS_PUBLISHED)
+        self._publish_grid()
+
+    def _publish_grid(self) -> None:
+        self._output.publish_grid(self._map.grid(), self._map.newest_stamp)
 
     # ------------------------------------------------------------------ ServiceOffload thread
     def _drain(self, timeout_s: float = DRAIN_TIMEOUT_S) -> bool:

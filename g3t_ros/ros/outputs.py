@@ -8,24 +8,25 @@ RELIABLE + TRANSIENT_LOCAL with the newest ``history`` chunks kept for subscribe
 per sequential keyframe (orientation = R_grav_cam, stamp = source image stamp, each stamp once
 and increasing).
 
-Mapper node (``MapOutput``): ``g3t/map`` (PointCloud2 x, y, z, rgb) and ``g3t/path`` (every
-keyframe's camera pose), both latched, and ``g3t/pose`` (the newest keyframe's), in
-``frame_id`` (z-up).
+Mapper node (``MapOutput``): ``g3t/map`` (PointCloud2 x, y, z, rgb), ``g3t/grid``
+(nav_msgs/OccupancyGrid at floor height) and ``g3t/path`` (every keyframe's camera pose), all
+latched, and ``g3t/pose`` (the newest keyframe's), in ``frame_id`` (z-up).
 """
 from __future__ import annotations
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Path
+from nav_msgs.msg import OccupancyGrid, Path
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 
 from g3t_ros.chunk import ChunkPrediction
+from g3t_ros.io.nav2_map import OccupancyGrid as OccupancyGrid2D
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.ros import convert
 from g3t_ros.ros.runtime import publisher_events, reliable_qos
-from g3t_ros.ros.topics import CAMERA_TO_GRAVITY, CHUNK_TOPICS, MAP, PATH, POSE
+from g3t_ros.ros.topics import CAMERA_TO_GRAVITY, CHUNK_TOPICS, GRID, MAP, PATH, POSE
 
 
 class ChunkOutput:
@@ -62,10 +63,15 @@ class MapOutput:
         self._map = node.create_publisher(PointCloud2, MAP, latched, event_callbacks=events)
         self._path = node.create_publisher(Path, PATH, latched, event_callbacks=events)
         self._pose = node.create_publisher(PoseStamped, POSE, reliable_qos(10), event_callbacks=events)
+        self._grid = node.create_publisher(OccupancyGrid, GRID, latched, event_callbacks=events)
 
     def publish_map(self, xyz: np.ndarray, rgb: np.ndarray, stamp_ns: int) -> None:
         """(M, 3) float32 map points, (M, 3) uint8 colours; header stamp ``stamp_ns``."""
         self._map.publish(convert.map_cloud_msg(xyz, rgb, stamp_ns, self._frame_id))
+
+    def publish_grid(self, grid: OccupancyGrid2D, stamp_ns: int) -> None:
+        """The occupancy grid at floor height (``g3t_ros.io.nav2_map.OccupancyGrid``)."""
+        self._grid.publish(convert.occupancy_grid_msg(grid, self._frame_id, stamp_ns))
 
     def publish_path(self, trajectory: Trajectory, stamp_ns: int) -> None:
         """The trajectory (T_map_cam per keyframe) as the path, its last pose as the pose."""

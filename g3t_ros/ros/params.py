@@ -182,12 +182,15 @@ def declare(node, specs: tuple[Setting, ...]) -> dict[str, Any]:
     return values
 
 
-def apply_live(node, specs: tuple[Setting, ...], then: Callable[[str], None] | None = None) -> None:
+def apply_live(node, specs: tuple[Setting, ...], then: Callable[[str], None] | None = None,
+               check: Callable[[dict], list[str]] | None = None) -> None:
     """Let a running ``node`` take new values of its ``live`` settings: a set-parameters callback
-    (call after ``declare``) checks every value of the request first and refuses the whole
-    request with the reasons when one is bad; otherwise each value goes into ``node.p`` (the
-    node's parameter dict, which is read where a value is used), is logged, and ``then(name)``
-    runs (on the executor thread).  Read-only parameters are refused by rclpy itself."""
+    (call after ``declare``) checks every value of the request first, each one's own check and
+    then ``check(values)`` on all of the node's values with the new ones (the checks across
+    parameters), and refuses the whole request with the reasons when one is bad; otherwise each
+    value goes into ``node.p`` (the node's parameter dict, which is read where a value is used),
+    is logged, and ``then(name)`` runs (on the executor thread: it must not block).  Read-only
+    parameters are refused by rclpy itself."""
     from rcl_interfaces.msg import SetParametersResult
 
     live = {s.name: s for s in specs if s.live}
@@ -196,6 +199,8 @@ def apply_live(node, specs: tuple[Setting, ...], then: Callable[[str], None] | N
         requested = [(live[p.name], list(p.value) if isinstance(live[p.name].default, list) else p.value)
                      for p in parameters if p.name in live]
         bad = [f"{s.name}={value!r} {problem}" for s, value in requested if (problem := s.problem(value))]
+        if not bad and check is not None:
+            bad = check({**node.p, **{s.name: value for s, value in requested}})
         if bad:
             return SetParametersResult(successful=False, reason="; ".join(bad))
         for s, value in requested:
@@ -279,6 +284,19 @@ def read_params_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
                 raise ParameterError(f"{path}: unknown {node} parameter(s): {', '.join(unknown)}")
             out[node].update({k: v for k, v in values.items() if k in known})
     return out
+
+
+def config_problems(cls: type) -> Callable[[dict], list[str]]:
+    """A ``check`` for ``apply_live``: what building the ``cls`` config from the values refuses
+    (its checks across fields, such as a grid band whose bottom is above its top)."""
+    def check(values: dict) -> list[str]:
+        try:
+            config_of(cls, values)
+        except ValueError as exc:
+            return [str(exc)]
+        return []
+
+    return check
 
 
 def offline_values(node_values: dict[str, dict[str, Any]]) -> tuple[dict, dict, dict]:
