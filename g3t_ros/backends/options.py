@@ -128,10 +128,10 @@ class RgbdOptions:
                                        _seconds_or_preset)
     bundle_adjust: str = setting("auto", "Bundle-adjust each chunk over its ORB landmarks with depth: true, "
                                  "false, or auto (where dense alignment is off).", one_of(*MODES))
-    bundle_window: int = setting(1, "Input frames before each frame its keypoints are matched to for the "
-                                 "bundle adjustment.", non_negative)
+    bundle_window: int = setting(6, "Input frames before each frame its keypoints are matched to for the "
+                                 "bundle adjustment (guided by the tracked poses).", non_negative)
     bundle_min_views: int = setting(3, "Fewest frames seeing a landmark for it to be adjusted.", at_least(2))
-    bundle_iterations: int = setting(3, "Levenberg-Marquardt iterations of the bundle adjustment.", at_least(1))
+    bundle_iterations: int = setting(2, "Levenberg-Marquardt iterations of the bundle adjustment.", at_least(1))
     bundle_pixel_sigma: float = setting(1.0, "Pixel noise (pixels) of the bundle adjustment's observations.",
                                         positive)
     bundle_depth_noise_per_m: float = setting(0.06, "Depth noise of the observations: sigma_z = this x z^2 "

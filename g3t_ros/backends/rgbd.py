@@ -95,9 +95,8 @@ from g3t_ros.backends.rgbd_vo import (
     PairMatch,
     angular_velocity,
     correct_rolling_shutter,
-    depth_matches,
     features_at_mid_exposure,
-    gate_matches,
+    guided_matches,
     lift_features,
     match_pair,
 )
@@ -281,31 +280,16 @@ class RgbdBackend(Backend):
             return data
 
         pending = [pool.submit(frame_data, i) for i in range(n_input)]
-        near_matches: dict[tuple[int, int], Future] = {}
         try:
             split = _loop_split(frames) if kind == "loop" else None
-            # the bundle adjustment's descriptor matches, made on the pool while the tracking runs
-            # (each waits only on frames' data, which the pool, first in first out, took up before)
-            near_matches = {(i, k): pool.submit(lambda i, k: depth_matches(pending[i].result().features,
-                                                                            pending[k].result().features), i, k)
-                            for k in range(n_input) for i in range(max(0, k - self.bundle_window), k)
-                            if self.bundle_adjust and not (split is not None and i < split <= k)}
             # each registration is refined on the pool as soon as its PnP pose is known
             refine = ((lambda match, src, dst: pool.submit(self._refine, match, pending[src].result(),
                                                            pending[dst].result()))
                       if self.dense else None)
             kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split, refine)
             pairs = [(parent, match.result() if isinstance(match, Future) else match) for parent, match in pairs]
-        except BaseException:
-            for future in near_matches.values():
-                future.cancel()
-            raise
         finally:  # a frame's input error (no depth, bad size) comes before any tracking error
             data = [f.result() for f in pending]
-        tracked_pairs = {(kept[p], kept[k]) for k, (p, _) in enumerate(pairs, start=1)}
-        for pair, future in near_matches.items():  # those the adjustment will not take
-            if pair in tracked_pairs or not set(pair) <= set(kept):
-                future.cancel()
         t2 = time.perf_counter()
         t1 = min(max(features_done), t2)
         n = len(kept)
@@ -334,7 +318,7 @@ class RgbdBackend(Backend):
                 global_shutter_features = list(pool.map(lambda k: features_at_mid_exposure(
                     features[k], Ks[k], omega[k], self.rolling_shutter_s, h), range(n)))
             T_c0_cam, bundle_info = self._bundle_adjusted(global_shutter_features, Ks, pairs, T_c0_cam, kept,
-                                                          near_matches)
+                                                          split, pool)
         t_bundle = time.perf_counter() - t_bundle
         force, weight = measured_force(frames, axes=self.imu_axes, R_cam_imu=self.R_cam_imu,
                                        norm_sigma=self.accel_norm_sigma)
@@ -455,21 +439,20 @@ class RgbdBackend(Backend):
         return kept, pairs, None
 
     def _bundle_adjusted(self, features: list[FrameFeatures], Ks: np.ndarray, pairs: list[tuple[int, PairMatch]],
-                         T_c0_cam: np.ndarray, kept: list[int],
-                         near_matches: dict[tuple[int, int], Future]) -> tuple[np.ndarray, dict]:
+                         T_c0_cam: np.ndarray, kept: list[int], split: int | None,
+                         pool: ThreadPoolExecutor) -> tuple[np.ndarray, dict]:
         """``T_c0_cam`` of the tracked frames ``kept`` bundle-adjusted (``bundle``) over the
-        tracking's inliers and the ``near_matches`` (descriptor matches between input frames, by
-        input index) that the tracked poses confirm, with a summary for ``info``; the tracked poses
-        and the reason when the adjustment fails or moves a pose by more than
-        ``bundle_max_correction`` (a wrong minimum)."""
+        tracking's inliers and the matches of each frame to the ``bundle_window`` input frames
+        before it that the tracked poses guide (``guided_matches``, on the pool; not across a loop
+        chunk's ``split``), with a summary for ``info``; the tracked poses and the reason when the
+        adjustment fails or moves a pose by more than ``bundle_max_correction`` (a wrong minimum)."""
         matches = [(parent, k, m.src_idx, m.dst_idx) for k, (parent, m) in enumerate(pairs, start=1)]
-        for k in range(1, len(kept)):
-            for i in range(k):
-                near = near_matches.get((kept[i], kept[k]))
-                if near is None or i == pairs[k - 1][0]:
-                    continue
-                matches.append((i, k, *gate_matches(features[i], features[k], *near.result(),
-                                                    np.linalg.inv(T_c0_cam[k]) @ T_c0_cam[i], Ks[k], self.ransac_px)))
+        near = [(i, k) for k in range(1, len(kept)) for i in range(k)
+                if kept[k] - kept[i] <= self.bundle_window and i != pairs[k - 1][0]
+                and not (split is not None and i < split <= k)]
+        matches += pool.map(lambda ik: (*ik, *guided_matches(features[ik[0]], features[ik[1]],
+                                                             np.linalg.inv(T_c0_cam[ik[1]]) @ T_c0_cam[ik[0]],
+                                                             Ks[ik[1]], self.ransac_px)), near)
         tracks = bundle.link_tracks([f.count for f in features], matches, self.bundle_min_views)
         try:
             result = bundle.adjust(features, Ks, T_c0_cam, tracks, pixel_sigma=self.bundle_pixel_sigma,

@@ -5,8 +5,7 @@ with src's depth, matched (Hamming, mutual nearest neighbours) to ORB keypoints 
 ``cv2.solvePnPRansac`` (AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with
 the refined pose) gives ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter``
 re-solves a pair with every observation moved to its frame's mid-exposure instant
-(``to_mid_exposure``).  ``depth_matches`` then ``gate_matches`` match two frames whose relative
-pose is known.
+(``to_mid_exposure``).  ``guided_matches`` matches two frames whose relative pose is known.
 """
 from __future__ import annotations
 
@@ -95,23 +94,58 @@ def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inl
     return PairMatch(T, X, uv, n, src_idx[inl], dst_idx[inl]), n
 
 
-def depth_matches(src: FrameFeatures, dst: FrameFeatures) -> tuple[np.ndarray, np.ndarray]:
-    """Mutual-nearest ORB matches of src keypoints with depth to dst keypoints: (src indices, dst
-    indices), for ``gate_matches`` once the pose is known."""
-    src_idx = np.flatnonzero(src.has_depth)
-    qi, ti = mutual_nearest(src.desc[src_idx], dst.desc)
-    return src_idx[qi], ti
+_POPCOUNT = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint8)
 
 
-def gate_matches(src: FrameFeatures, dst: FrameFeatures, src_idx: np.ndarray, dst_idx: np.ndarray,
-                 T_dst_src: np.ndarray, K: np.ndarray, max_px: float) -> tuple[np.ndarray, np.ndarray]:
-    """The matches (src keypoints with depth, dst keypoints) that the known pose ``T_dst_src``
-    projects within ``max_px`` pixels of each other."""
-    X_dst = src.xyz[src_idx].astype(np.float64) @ T_dst_src[:3, :3].T + T_dst_src[:3, 3]
+def guided_matches(src: FrameFeatures, dst: FrameFeatures, T_dst_src: np.ndarray, K: np.ndarray, max_px: float,
+                   max_hamming: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Matches of src keypoints with depth to dst keypoints guided by a known pose: each src point
+    projected into dst is matched to the dst keypoint within ``max_px`` pixels with the smallest
+    Hamming distance (at most ``max_hamming`` of 256 bits), each dst keypoint kept for its best
+    src point only.  (src indices, dst indices).  Linear in the keypoints: a grid of ``max_px``
+    cells over dst, so that only keypoints in the 3 x 3 cells around a projection are compared
+    (far cheaper than the brute-force matching of two whole frames, which it needs no longer
+    once the pose is known)."""
+    empty = (np.zeros(0, np.intp), np.zeros(0, np.intp))
+    s_idx = np.flatnonzero(src.has_depth)
+    if s_idx.size == 0 or dst.count == 0:
+        return empty
+    X_dst = src.xyz[s_idx].astype(np.float64) @ T_dst_src[:3, :3].T + T_dst_src[:3, 3]
     front = X_dst[:, 2] > 1e-6
-    near = np.zeros(len(src_idx), dtype=bool)
-    near[front] = np.linalg.norm(_project(K, X_dst[front]) - dst.uv[dst_idx[front]], axis=1) < max_px
-    return src_idx[near], dst_idx[near]
+    s_idx, uv = s_idx[front], _project(K, X_dst[front])
+    cells_dst = np.floor(dst.uv / max_px).astype(np.int64)
+    width = int(cells_dst[:, 0].max()) + 3
+    key_dst = (cells_dst[:, 1] + 1) * width + cells_dst[:, 0] + 1
+    order = np.argsort(key_dst, kind="stable")
+    sorted_keys = key_dst[order]
+    cells_src = np.floor(uv / max_px).astype(np.int64)
+    a_parts, b_parts = [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            key = (cells_src[:, 1] + dy + 1) * width + cells_src[:, 0] + dx + 1
+            inside = (cells_src[:, 0] + dx >= -1) & (cells_src[:, 0] + dx + 1 < width)
+            lo, hi = np.searchsorted(sorted_keys, key, "left"), np.searchsorted(sorted_keys, key, "right")
+            counts = np.where(inside, hi - lo, 0)
+            a = np.repeat(np.arange(len(key)), counts)
+            starts = np.repeat(lo - np.concatenate(([0], np.cumsum(counts)[:-1])), counts)
+            a_parts.append(a)
+            b_parts.append(order[np.arange(a.size) + starts])
+    a, b = np.concatenate(a_parts), np.concatenate(b_parts)
+    near = np.linalg.norm(uv[a] - dst.uv[b], axis=1) < max_px
+    a, b = a[near], b[near]
+    hamming = _POPCOUNT[np.bitwise_xor(src.desc[s_idx[a]], dst.desc[b])].sum(axis=1, dtype=np.int32)
+    good = hamming <= max_hamming
+    a, b, hamming = a[good], b[good], hamming[good]
+    if a.size == 0:
+        return empty
+    best_src = np.lexsort((hamming, a))  # per src point: its closest descriptor first
+    a, b, hamming = a[best_src], b[best_src], hamming[best_src]
+    first = np.concatenate(([True], a[1:] != a[:-1]))
+    a, b, hamming = a[first], b[first], hamming[first]
+    best_dst = np.lexsort((hamming, b))  # a dst keypoint claimed twice keeps its closest
+    a, b = a[best_dst], b[best_dst]
+    first = np.concatenate(([True], b[1:] != b[:-1]))
+    return s_idx[a[first]], b[first]
 
 
 def angular_velocity(R_ref_cam: np.ndarray, stamps_s: np.ndarray, split: int | None = None) -> np.ndarray:
