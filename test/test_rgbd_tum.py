@@ -127,17 +127,18 @@ def test_published_camera_to_gravity_with_the_freiburg1_preset(tum_frames):
 def test_g3t_map_with_the_defaults_meets_the_mapping_targets(tum_rpy):
     """``g3t map``'s runs of the folder with its defaults (``offline.set_up_mapping``: the freiburg1
     preset from its name) started 0-3 frames later (both keyframe sets twice), on 2 processes:
-    their mean APE_t (SE(3)) <= 0.030 m and mean delta_y <= 0.012 m (0.0236 / 0.0076 measured;
-    0.0241 / 0.0085 over starts 0-5), and no run corrupted.  One run says little: the odd starts
-    take the other keyframe set (0.016-0.018 against 0.028-0.032 m, see the README)."""
+    their mean APE_t (SE(3)) <= 0.022 m and mean delta_y <= 0.008 m (0.0183 / 0.0053 measured;
+    0.0179 / 0.0055 over starts 0-5, 0.0241 / 0.0085 before the retried registrations and the
+    6-frame bundle adjustment), and no run corrupted.  One run says little: the odd starts take
+    the other keyframe set (0.014-0.016 against 0.020-0.023 m, see the README)."""
     from g3t_ros.bench.accuracy import RunSpec, run_all
 
     runs = run_all([RunSpec(str(tum_rpy), start) for start in range(4)], workers=2)
     assert all(r["camera"] == "freiburg1" and r["pairs"] >= 110 for r in runs)
     ape_t, delta_y = (np.array([r[k] for r in runs]) for k in ("APE_t_se3", "delta_y_se3"))
     print(f"APE_t {np.round(ape_t, 4).tolist()} mean {ape_t.mean():.4f}; delta_y mean {delta_y.mean():.4f}")
-    assert ape_t.mean() <= 0.030 and delta_y.mean() <= 0.012
-    assert ape_t.max() <= 0.045
+    assert ape_t.mean() <= 0.022 and delta_y.mean() <= 0.008
+    assert ape_t.max() <= 0.032
 
 
 def test_a_lost_frame_relocalises_against_the_whole_chunk(tum_frames):
