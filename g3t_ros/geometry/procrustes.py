@@ -80,14 +80,15 @@ class Moments:
         R = Vt.T @ D @ U.T
         return Sim3(R, self.mu_q - s * (R @ self.mu_p), s)
 
-    def solve_simy3(self) -> SimY3:
+    def solve_simy3(self, scale: float | None = None) -> SimY3:
         """Algorithm 2: the rotation solved in the xz-plane, lifted to a rotation about y.
 
         The 2x2 Procrustes problem ``max_yaw tr(R_y(yaw) H)`` restricted to the x and z rows and
         columns has the closed form ``yaw = atan2(H_zx - H_xz, H_xx + H_zz)`` (what the 2-D SVD
-        with reflection fix returns).
+        with reflection fix returns).  ``scale``: hold the scale at this value (e.g. 1 for metric
+        point sets: the 4-DoF problem) instead of the rms ratio; the yaw does not depend on it.
         """
-        s = self.scale()
+        s = self.scale() if scale is None else float(scale)
         H = self.H
         sin_part, cos_part = H[2, 0] - H[0, 2], H[0, 0] + H[2, 2]
         if math.hypot(sin_part, cos_part) <= _DEGENERACY_RTOL * math.sqrt(self.ss_p * self.ss_q):
@@ -140,11 +141,12 @@ def procrustes(P, Q, weights=None) -> Sim3:
     return Moments.of(P, Q, w).solve_sim3()
 
 
-def ga_procrustes(P, Q, weights=None) -> SimY3:
+def ga_procrustes(P, Q, weights=None, scale: float | None = None) -> SimY3:
     """Gravity-aligned Procrustes (Algorithm 2): ``Q ~ s rot_y(yaw) P + t``, a :class:`SimY3`.
 
     Both point sets must be expressed in gravity-aligned frames (y along gravity).  Unlike
-    :func:`procrustes`, collinear points are fine unless the line is vertical.
+    :func:`procrustes`, collinear points are fine unless the line is vertical.  ``scale``: hold
+    ``s`` at this value (1 for metric point sets, 4 DoF) instead of estimating it.
     """
     P, Q, w = _validated(P, Q, weights)
-    return Moments.of(P, Q, w).solve_simy3()
+    return Moments.of(P, Q, w).solve_simy3(scale)
