@@ -16,7 +16,7 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "g3t_ros"
 LAYERS = [
     ("features", "counting", "allocator", "settings"),
     ("frame", "chunk", "geometry"),
-    ("io",),
+    ("io", "places"),
     ("model", "synth"),
     ("backends",),
     ("inference", "mapping"),
