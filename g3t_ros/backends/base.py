@@ -4,6 +4,8 @@ from __future__ import annotations
 import abc
 from typing import Sequence
 
+import numpy as np
+
 from g3t_ros.chunk import ChunkKind, ChunkPrediction
 from g3t_ros.frame import Frame
 
@@ -36,6 +38,15 @@ class Backend(abc.ABC):
         None when the frame is usable.  The pipeline leaves such a keyframe out of its chunk (and
         counts it), so that one frame's missing input never costs the whole chunk."""
         return None
+
+    def pointmap_uv(self, uv: np.ndarray, image_hw: tuple[int, int], pointmap_hw: tuple[int, int]) -> np.ndarray:
+        """(M, 2) pixels (x, y) of a keyframe's image (``image_hw``: the image its ORB features are of)
+        -> the same points on its pointmap grid (``pointmap_hw``), for sampling the pointmap at
+        keypoints (places).  Default: each axis scaled (pixel centres kept), the identity when the
+        sizes agree (the rgbd backend's pointmaps are its undistorted images)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        scale = np.array([pointmap_hw[1] / image_hw[1], pointmap_hw[0] / image_hw[0]])
+        return (uv + 0.5) * scale - 0.5
 
     def prepare(self, frame: Frame) -> None:  # noqa: B027 (an optional hook: doing nothing is the default)
         """Optional: do per-frame work for a keyframe that a later ``predict`` will hold (called

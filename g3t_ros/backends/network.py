@@ -98,6 +98,12 @@ class _NetworkBackend(Backend):
         return BackendError(f"out of memory on {self.device} for a chunk of {n} frames at {w}x{h}: "
                             f"about {fit} frames fit; use smaller chunks ({type(exc).__name__})")
 
+    def pointmap_uv(self, uv: np.ndarray, image_hw: tuple[int, int], pointmap_hw: tuple[int, int]) -> np.ndarray:
+        """Image pixels -> network pixels by the published preprocessing's map (resize, centre crop)."""
+        from g3t_ros.model.preprocess import crop_resize_for
+
+        return crop_resize_for(*image_hw).pixels_to_network(uv)
+
     # -- inference ----------------------------------------------------------------------------
     def _run(self, frames: Sequence[Frame]):
         """Preprocess and run the network: (outputs as numpy (S, ...) arrays, Preprocessed, info)."""

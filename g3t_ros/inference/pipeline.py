@@ -31,6 +31,7 @@ from g3t_ros.frame import Frame
 from g3t_ros.inference.chunker import Chunker
 from g3t_ros.inference.keyframes import KEYFRAME_INTERVAL_S, KeyframeArchive, KeyframeSelector
 from g3t_ros.inference.loops import LoopConfig, LoopDetector
+from g3t_ros.places.place import Place, place_of
 from g3t_ros.settings import at_least, in_range, non_negative, setting, validate
 
 log = logging.getLogger(__name__)
@@ -53,6 +54,11 @@ class PipelineConfig:
     loops: bool = setting(True, "Detect loops and predict loop chunks.")
     loop_chunk_size: int = setting(3, "Keyframes taken around each end of a detected loop (the paper's 3).",
                                    at_least(1))
+    places: bool = setting(True, "Make a place of every keyframe of a gravity-frame sequential chunk (its ORB "
+                           "keypoints with their 3-D points in the chunk frame, g3t/places), for matching across "
+                           "robots and sessions.")
+    place_conf_rel: float = setting(0.5, "A keypoint enters its place when the confidence of its pointmap pixel "
+                                    "exceeds this fraction of the frame's median positive confidence.", non_negative)
     archive_max_mb: float = setting(256.0, "Memory budget of the compressed keyframe archive loop chunks are built "
                                     "from; over it, old keyframes are thinned evenly (every 2nd, 4th, ... kept); "
                                     "0 = keep all.", non_negative)
@@ -110,8 +116,10 @@ class InferencePipeline:
         self.counters = {"frames_in": 0, "frames_invalid": 0, "keyframes": 0, "keyframes_without_depth": 0,
                          "keyframes_without_intrinsics": 0, "keyframes_without_imu": 0, "chunks": 0,
                          "chunks_too_few_keyframes": 0, "loop_chunks": 0, "chunk_cuts": 0, "backend_failures": 0,
-                         "loop_failures": 0, "loops_unverified": 0}
+                         "loop_failures": 0, "loops_unverified": 0, "places": 0, "places_camera_frame": 0}
         self._skip = CountingWarner(log, self.counters)
+        self._places: list[Place] = []  # made, not yet taken
+        self._newest_place_stamp = -1
         self.last_chunk_seconds = float("nan")  # wall time of the newest successful backend call
         self.max_chunk_seconds = 0.0
 
@@ -182,6 +190,8 @@ class InferencePipeline:
             self._keyframes.accept(keyframes[-1])
         self._chunker.restart([self._register(f) for f in keyframes], covered=True)
         self._loop_checked = self._num_keyframes - 1
+        if keyframes:  # their places went out with the chunk that covered them
+            self._newest_place_stamp = keyframes[-1].stamp_ns
 
     def flush(self) -> list[ChunkPrediction]:
         """End of stream: predict the last partial chunk (and its loops)."""
@@ -213,11 +223,39 @@ class InferencePipeline:
         else:
             self.counters["chunks"] += 1
             self._update_odometry(covered, pred)
+            self._make_places(covered, pred)
             out = [pred] + self._run_loops(covered[-1].index)
         if cut_at is not None and final:
             tail = self._chunker.flush()
             out += self._run_sequential(tail, final=True) if tail else []
         return out
+
+    def take_places(self) -> list[Place]:
+        """The places made since the last call, in stamp order (one per keyframe, from the first
+        sequential chunk holding it)."""
+        places, self._places = self._places, []
+        return places
+
+    def _make_places(self, keyframes: list[_Keyframe], pred: ChunkPrediction) -> None:
+        """A place of each keyframe of a sequential chunk that no earlier chunk held: its keypoints
+        mapped onto the pointmap grid by the backend, sampled there (``places.place_of``)."""
+        if not self.config.places:
+            return
+        frames = {k.frame.stamp_ns: k.frame for k in keyframes}
+        new = [i for i, stamp in enumerate(pred.stamps.tolist()) if stamp > self._newest_place_stamp]
+        if not new:
+            return
+        self._newest_place_stamp = int(pred.stamps[new[-1]])
+        if pred.frame != "gravity":  # a camera-frame chunk's points cannot be matched by yaw alone
+            self.counters["places_camera_frame"] += len(new)
+            return
+        for i in new:
+            frame = frames[int(pred.stamps[i])]
+            features = frame.orb(self._orb)
+            uv = self.backend.pointmap_uv(features.uv, frame.size_hw, pred.size_hw)
+            self._places.append(place_of(frame.stamp_ns, pred.chunk_id, pred.points[i], pred.conf[i], uv,
+                                         features.desc, self.config.place_conf_rel))
+            self.counters["places"] += 1
 
     def _predict(self, frames: list[Frame], kind: ChunkKind) -> ChunkPrediction | None:
         chunk_id = self._next_chunk_id

@@ -40,6 +40,7 @@ from g3t_ros.mapping.frames import T_map_world, rigid_from_similarity
 from g3t_ros.mapping.map_assembly import MapAssembly, chunk_cloud
 from g3t_ros.mapping.persistence import MapperState, export_outputs, load_state, save_state
 from g3t_ros.mapping.pose_graph import TIGHT_PRIOR_SIGMA, PoseGraph
+from g3t_ros.places.place import Place
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +85,8 @@ class Mapper:
         self.chunk_frame: str | None = None
         self._T_map_world = np.eye(4)
         self._parent: dict[int, int] = {}
+        self.places: dict[int, Place] = {}  # keyframe stamp -> its place (kept and saved, for later sessions)
+        self._places_bytes = 0
         self._counts = {"chunks_seen": 0, "duplicates": 0, "invalid": 0, "loops_accepted": 0,
                         "loops_rejected": 0, "alignments_rejected": 0, "frame_mismatch": 0,
                         "isam2_updates": 0, "batch_solves": 0, "solve_failures": 0}
@@ -103,7 +106,8 @@ class Mapper:
                    group=self.group, fix_scale=self.graph.fix_scale if self.graph else None,
                    align_store_bytes=self.store.nbytes, align_store_level=self.store.level,
                    align_frames_dropped=self.store.counts["frames_dropped"],
-                   align_frames_coarsened=self.store.counts["frames_coarsened"])
+                   align_frames_coarsened=self.store.counts["frames_coarsened"], places=len(self.places),
+                   places_bytes=self._places_bytes)
         return out
 
     def _root(self, c: int) -> int:
@@ -186,6 +190,14 @@ class Mapper:
         if is_loop:
             self._counts["loops_accepted"] += 1
         return report
+
+    def add_places(self, places: list[Place]) -> None:
+        """Keep keyframes' places (the first one of each stamp) with the map, so that a later session
+        can relocalise against it (``g3t_ros.mapping.fleet``); the mapping itself does not use them."""
+        for place in places:
+            if int(place.stamp_ns) not in self.places:
+                self.places[int(place.stamp_ns)] = place
+                self._places_bytes += place.nbytes
 
     def _align_to_store(self, chunk: StoredChunk, report: ChunkReport) -> list:
         mode = self.graph.group
@@ -356,7 +368,7 @@ class Mapper:
         return MapperState(self.config.to_dict(), dict(self._counts), self.chunk_frame, self._T_map_world.copy(),
                            dict(self._parent), self.store.level, dict(self.store.counts),
                            [chunk for _, chunk in sorted(self.store.chunks.items())], dict(self.assembly.clouds),
-                           self.graph)
+                           self.graph, [place for _, place in sorted(self.places.items())])
 
     @classmethod
     def restore(cls, state: MapperState) -> "Mapper":
@@ -373,6 +385,7 @@ class Mapper:
         for cid, (xyz, rgb_packed) in state.clouds.items():
             mapper.assembly.add_packed(cid, xyz, rgb_packed)
         mapper.graph = state.graph
+        mapper.add_places(state.places)
         return mapper
 
     def save(self, directory: str | pathlib.Path) -> None:

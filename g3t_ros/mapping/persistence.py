@@ -8,7 +8,10 @@ or the new state, never a half-written one):
 * ``arrays.npz``: per chunk stamps, T_chunk_cam, R_grav_cam, the strided pointmaps and
   confidences of the frames it keeps them for (``kept``; its grid step and thinning level are in
   its metadata, the chunk store's level and drop counts in ``mapper.json``), its map cloud (chunk
-  frame; colours packed r<<16 | g<<8 | b), and the graph's current estimate T_world_chunk.
+  frame; colours packed r<<16 | g<<8 | b), and the graph's current estimate T_world_chunk;
+* ``places.npz`` (when the mapper holds places): every keyframe's place, concatenated: ``stamps``,
+  ``chunk_ids``, ``counts`` (P,) and ``xyz_chunk`` (sum counts, 3) float32, ``desc`` (.., 32) uint8,
+  ``words`` (.., 2) uint16 in stamp order.  States saved before places existed have none and load.
 
 Loading rebuilds the graph with the saved estimate as its linearisation point, so the loaded
 mapper reports exactly the saved poses until the next chunk arrives.
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import json
 import pathlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +29,7 @@ from g3t_ros.io.ply import write_ply
 from g3t_ros.io.trajectory import write_tum_trajectory
 from g3t_ros.mapping.chunk_store import StoredChunk
 from g3t_ros.mapping.pose_graph import Edge, PoseGraph
+from g3t_ros.places.place import Place, PlaceError
 
 FORMAT_VERSION = 2
 CHUNK_ARRAYS = ("stamps", "T_chunk_cam", "R_grav_cam", "points", "conf")  # StoredChunk's, in its field order
@@ -43,7 +47,8 @@ class MapperState:
     "camera" or None before the first chunk; T_map_world: (4, 4) rigid; segment_parent: chunk id
     -> parent in the union-find of connected segments; store_level / store_counts: the chunk
     store's thinning level and drop counters; chunks: the stored chunks; clouds: chunk id ->
-    (xyz float32 in the chunk frame, rgb packed uint32); graph: the pose graph or None.
+    (xyz float32 in the chunk frame, rgb packed uint32); graph: the pose graph or None; places:
+    the keyframes' places (``Mapper.add_places``).
     """
 
     config: dict
@@ -56,6 +61,7 @@ class MapperState:
     chunks: list[StoredChunk]
     clouds: dict[int, tuple[np.ndarray, np.ndarray]]
     graph: PoseGraph | None
+    places: list[Place] = field(default_factory=list)
 
 
 def save_state(state: MapperState, directory: str | pathlib.Path) -> pathlib.Path:
@@ -84,6 +90,8 @@ def save_state(state: MapperState, directory: str | pathlib.Path) -> pathlib.Pat
 
     def fill(tmp: pathlib.Path) -> None:
         np.savez(tmp / "arrays.npz", **arrays)
+        if state.places:
+            np.savez(tmp / "places.npz", **places_arrays(state.places))
         (tmp / "mapper.json").write_text(json.dumps(doc, indent=1))
 
     return replace_directory(directory, fill)
@@ -110,7 +118,36 @@ def load_state(directory: str | pathlib.Path) -> MapperState:
               for c in chunks if f"cloud{c.chunk_id}_xyz" in arrays}
     return MapperState(doc["config"], doc["counts"], doc["chunk_frame"], np.array(doc["T_map_world"]),
                        {int(k): int(v) for k, v in doc["parent"].items()}, doc["store"]["level"],
-                       doc["store"]["counts"], chunks, clouds, _load_graph(doc["graph"], doc["config"], arrays))
+                       doc["store"]["counts"], chunks, clouds, _load_graph(doc["graph"], doc["config"], arrays),
+                       load_places(directory / "places.npz"))
+
+
+def places_arrays(places: list[Place]) -> dict[str, np.ndarray]:
+    """The arrays of ``places.npz`` (see the module docstring)."""
+    return {"stamps": np.array([p.stamp_ns for p in places], np.int64),
+            "chunk_ids": np.array([p.chunk_id for p in places], np.int64),
+            "counts": np.array([p.count for p in places], np.int64),
+            "xyz_chunk": np.concatenate([p.xyz_chunk for p in places]).reshape(-1, 3),
+            "desc": np.concatenate([p.desc for p in places]).reshape(-1, 32),
+            "words": np.concatenate([p.words for p in places]).reshape(-1, 2)}
+
+
+def load_places(path: pathlib.Path) -> list[Place]:
+    """The places of a ``places.npz`` (none when the file is absent); MapperStateError when it
+    cannot be read or its places are malformed."""
+    if not path.exists():
+        return []
+    try:
+        with np.load(path) as npz:
+            a = {name: npz[name] for name in ("stamps", "chunk_ids", "counts", "xyz_chunk", "desc", "words")}
+        ends = np.cumsum(a["counts"])
+        if ends.size and ends[-1] != len(a["xyz_chunk"]):
+            raise PlaceError(f"counts sum to {ends[-1]}, {len(a['xyz_chunk'])} keypoints stored")
+        starts = ends - a["counts"]
+        return [Place(int(s), int(c), a["xyz_chunk"][i:j], a["desc"][i:j], a["words"][i:j]).validate()
+                for s, c, i, j in zip(a["stamps"], a["chunk_ids"], starts, ends)]
+    except (OSError, ValueError, KeyError) as err:  # PlaceError is a ValueError
+        raise MapperStateError(f"{path}: not readable places ({err})") from err
 
 
 def _load_graph(g: dict | None, config: dict, arrays: dict[str, np.ndarray]) -> PoseGraph | None:
@@ -143,16 +180,17 @@ def chunk_summary(mapper) -> list[dict]:
     return out
 
 
-def export_outputs(mapper, directory: str | pathlib.Path) -> dict[str, pathlib.Path]:
+def export_outputs(mapper, directory: str | pathlib.Path, trajectory=None, cloud=None) -> dict[str, pathlib.Path]:
     """map.ply (binary xyz + rgb, map frame), trajectory.txt (TUM, T_map_cam per keyframe with
-    its source stamp) and chunks.json (per-chunk poses, edges and stats)."""
+    its source stamp) and chunks.json (per-chunk poses, edges and stats); ``trajectory`` and
+    ``cloud`` (xyz, rgb) replace the mapper's own (a later session's, in the earlier map's frame)."""
     directory = pathlib.Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     paths = {"map": directory / "map.ply", "trajectory": directory / "trajectory.txt",
              "chunks": directory / "chunks.json"}
-    xyz, rgb = mapper.map_cloud()
+    xyz, rgb = mapper.map_cloud() if cloud is None else cloud
     write_ply(paths["map"], xyz, rgb)
-    traj = mapper.trajectory()
+    traj = mapper.trajectory() if trajectory is None else trajectory
     write_tum_trajectory(paths["trajectory"], traj.stamps_ns, traj.T_world_cam, header="g3t_ros T_map_cam")
     summary = json.dumps({"stats": mapper.stats, "config": mapper.config.to_dict(), "chunks": chunk_summary(mapper)},
                          indent=1, default=str)
