@@ -153,6 +153,12 @@
     loops: true
     # Keyframes taken around each end of a detected loop (the paper's 3).
     loop_chunk_size: 3
+    # Make a place of every keyframe of a gravity-frame sequential chunk (its ORB keypoints with their 3-D
+    # points in the chunk frame, g3t/places), for matching across robots and sessions.
+    places: true
+    # A keypoint enters its place when the confidence of its pointmap pixel exceeds this fraction of the
+    # frame's median positive confidence.
+    place_conf_rel: 0.5
     # Memory budget of the compressed keyframe archive loop chunks are built from; over it, old keyframes
     # are thinned evenly (every 2nd, 4th, ... kept); 0 = keep all.
     archive_max_mb: 256.0
@@ -268,6 +274,44 @@
     relinearize_threshold: 0.01
     # Levenberg-Marquardt iterations of a batch solve.
     batch_max_iterations: 30
+    # Places of other robots retrieved per new place (tf-idf cosine of their words) and verified
+    # geometrically.
+    place_top_k: 3
+    # Smallest retrieval score (cosine similarity) of a candidate worth verifying.
+    place_min_score: 0.02
+    # Putative keypoint matches: mutual nearest ORB descriptors at most this many bits apart (of 256).
+    place_max_hamming: 60
+    # Gravity-aware RANSAC hypotheses (2-point minimal sets of yaw, translation and, for non-metric
+    # chunks, scale).
+    place_ransac_iters: 400
+    # A match is an inlier when its 3-D distance after the transform is below this fraction of the matched
+    # points' median distance from their centroid (about 4 cm for a 1 m spread).
+    place_inlier_rel: 0.04
+    # Inliers that verify a place match.
+    place_min_inliers: 30
+    # Smallest inlier fraction of the putative matches for a verified place match.
+    place_min_inlier_fraction: 0.25
+    # Verified place matches, from distinct keyframes on both sides, that must agree on a robot's
+    # transform before it is merged.
+    merge_min_matches: 3
+    # Two place matches agree (and a later match agrees with a merged robot's transform) when they put the
+    # matched place within this distance ...
+    merge_tolerance_m: 0.15
+    # ... their yaws within this many degrees ...
+    merge_tolerance_deg: 5.0
+    # ... and their scales within this relative difference (non-metric maps).
+    merge_tolerance_scale: 0.05
+    # Translation sigma of a place match in the robot graph.
+    merge_sigma_m: 0.05
+    # Yaw sigma (degrees) of a place match in the robot graph.
+    merge_sigma_deg: 2.0
+    # Log-scale sigma of a place match in the robot graph (non-metric maps).
+    merge_sigma_scale: 0.02
+    # Cauchy kernel parameter (whitened units) of the robot graph's place matches.
+    merge_kernel_param: 2.0
+    # Verified place matches kept per pair of robots not merged yet, waiting for agreeing ones; the oldest
+    # is dropped (counted) beyond.
+    merge_max_pending: 50
     # frame_id of g3t/map, g3t/path, g3t/pose and g3t/grid (z-up; after frame_prefix).
     map_frame_id: "map"
     # Where tf2 exists (a ROS 2 workspace): the robot's odometry frame; when the camera's frame (the
@@ -297,3 +341,10 @@
     # With state_dir: write a mapper snapshot after every n-th chunk (a restart replays at most about 2 n
     # journaled chunks).
     snapshot_every: 10
+    # Robot namespaces to merge into one map, relative to this node's (e.g. [robot1, robot2]: their
+    # <robot>/g3t/chunk/* and <robot>/g3t/places): one mapper each, merged by place matching into the
+    # first robot's frame. Empty: this namespace's robot alone.
+    robots: []
+    # An earlier run folder (its state/, as save_map and g3t map write it) or a mapper state directory:
+    # the robots relocalise against it by place matching and map in its frame. Empty: none.
+    prior_map: ""

@@ -2,6 +2,8 @@
 
 ``g3t map`` (g3t_ros.cli.map) and the accuracy benchmark set a run up with ``set_up_mapping``
 and run it with ``map_sequence``; the ROS nodes run the same two components on either side of DDS.
+``map_sequence`` also feeds one robot of a fleet (a later session against an earlier run,
+``g3t_ros.mapping.sessions``).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from g3t_ros.io.cameras import CameraPreset, camera_of_source
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.mapping.config import MapperConfig
+from g3t_ros.mapping.fleet import FleetRobot
 from g3t_ros.mapping.mapper import ChunkReport, Mapper
 
 MEDIA_KINDS = ("images", "video")  # colour-only sources: no camera.yaml or preset is looked up
@@ -63,7 +66,7 @@ class MappedSequence:
     """What mapping a frame stream gave: the mapper, the pipeline (its counters), every chunk's
     poses as predicted, the mapper's report per chunk, the ground truth seen and the wall time."""
 
-    mapper: Mapper
+    mapper: Mapper | FleetRobot
     pipeline: InferencePipeline
     chunks: list[ChunkPoses]
     reports: list[ChunkReport]
@@ -71,11 +74,13 @@ class MappedSequence:
     seconds: float
 
 
-def map_sequence(frames: Iterable[Frame], pipeline: InferencePipeline, mapper: Mapper, max_frames: int | None = None,
+def map_sequence(frames: Iterable[Frame], pipeline: InferencePipeline, mapper: Mapper | FleetRobot,
+                 max_frames: int | None = None,
                  after_each_chunk: Callable[[], object] = lambda: None) -> MappedSequence:
-    """Feed ``frames`` (at most ``max_frames``) through ``pipeline`` into ``mapper``, flush,
-    optimise; ``after_each_chunk`` runs after the mapper took each chunk (the ``g3t map`` command
-    hands the freed heap back there: ``g3t_ros.allocator.release_free_heap``)."""
+    """Feed ``frames`` (at most ``max_frames``) through ``pipeline`` into ``mapper`` (a Mapper, or one
+    robot of a fleet), the keyframes' places after each chunk, flush, optimise; ``after_each_chunk``
+    runs after the mapper took each chunk (the ``g3t map`` command hands the freed heap back there:
+    ``g3t_ros.allocator.release_free_heap``)."""
     t0 = time.perf_counter()
     gt, chunks, reports = [], [], []
 
@@ -84,6 +89,7 @@ def map_sequence(frames: Iterable[Frame], pipeline: InferencePipeline, mapper: M
             chunks.append(ChunkPoses.of(pred))
             reports.append(mapper.add_chunk(pred))
             after_each_chunk()
+        mapper.add_places(pipeline.take_places())
 
     for n, frame in enumerate(frames):
         if max_frames is not None and n >= max_frames:
@@ -96,3 +102,4 @@ def map_sequence(frames: Iterable[Frame], pipeline: InferencePipeline, mapper: M
     ground_truth = (Trajectory(np.array([s for s, _ in gt], dtype=np.int64), np.array([T for _, T in gt]))
                     if gt else None)
     return MappedSequence(mapper, pipeline, chunks, reports, ground_truth, time.perf_counter() - t0)
+

@@ -29,7 +29,8 @@ _GROUP = "g3t_group"  # a nested config's name separator: "." for a group(), "_"
 class Setting:
     """One parameter: flat name, default, one-sentence description, check, where it lives
     (``path``: attribute names from the outer config, e.g. ("loop", "min_gap_keyframes")), and
-    whether a running node applies a new value (``live``; the others are read-only ROS parameters)."""
+    whether a running node applies a new value (``live``; the others are read-only ROS parameters);
+    ``items``: the type of a list's elements (float: numbers, str: names)."""
 
     name: str
     default: Any
@@ -37,6 +38,7 @@ class Setting:
     check: Check | None
     path: tuple[str, ...]
     live: bool = False
+    items: type = float
 
     def problem(self, value: Any) -> str | None:
         """What is wrong with ``value`` (type, then the check), or None."""
@@ -47,16 +49,19 @@ class Setting:
             value = float(value)
         if not isinstance(value, expected):
             return f"must be of type {expected.__name__}, got {type(value).__name__}"
-        if isinstance(self.default, list) and any(isinstance(v, bool) or not isinstance(v, (int, float))
-                                                  for v in value):
+        if isinstance(self.default, list) and self.items is str and any(not isinstance(v, str) for v in value):
+            return "must be a list of names"
+        if isinstance(self.default, list) and self.items is not str and any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
             return "must be a list of numbers"
         return self.check(value) if self.check else None
 
 
-def setting(default: Any, doc: str, check: Check | None = None, live: bool = False) -> Any:
+def setting(default: Any, doc: str, check: Check | None = None, live: bool = False, items: type = float) -> Any:
     """A dataclass field with its description and check (a list default is copied per instance);
-    ``live``: a running node applies a new value (see ``Setting.live``)."""
-    metadata = {_KEY: (doc, check, live)}
+    ``live``: a running node applies a new value (see ``Setting.live``); ``items``: a list's element
+    type (float, or str for a list of names, which may be empty)."""
+    metadata = {_KEY: (doc, check, live, items)}
     if isinstance(default, list):
         return dataclasses.field(default_factory=lambda: list(default), metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -81,10 +86,10 @@ def settings_of(cls: type, prefix: str = "", overrides: dict[str, Any] | None = 
             continue
         if _KEY not in f.metadata:
             raise TypeError(f"{cls.__name__}.{f.name} is not declared with setting()")
-        doc, check, live = f.metadata[_KEY]
+        doc, check, live, items = f.metadata[_KEY]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         name = prefix + f.name
-        out.append(Setting(name, overrides.pop(name, default), doc, check, (f.name,), live))
+        out.append(Setting(name, overrides.pop(name, default), doc, check, (f.name,), live, items))
     if overrides and not prefix:
         raise KeyError(f"no setting named {', '.join(sorted(overrides))} in {cls.__name__}")
     return tuple(out)

@@ -28,7 +28,8 @@ def add_setting_flags(parser: argparse.ArgumentParser, specs: tuple[Setting, ...
         if isinstance(s.default, bool):
             kwargs["action"] = argparse.BooleanOptionalAction
         elif isinstance(s.default, list):
-            kwargs.update(type=type(s.default[0]), nargs=len(s.default), metavar=METAVARS[type(s.default[0])])
+            item = type(s.default[0]) if s.default else s.items  # an empty list (of names) takes any number
+            kwargs.update(type=item, nargs=len(s.default) or "*", metavar=METAVARS[item])
         elif choices_of(s):
             kwargs.update(type=type(s.default), choices=choices_of(s))
         else:

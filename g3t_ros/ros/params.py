@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import pathlib
+import re
 import textwrap
 from dataclasses import dataclass
 from typing import Any, Callable
@@ -21,6 +22,7 @@ import yaml
 from g3t_ros.backends.choice import BackendChoice, backend_params_problems
 from g3t_ros.inference.pipeline import PipelineConfig
 from g3t_ros.mapping.config import MapperConfig
+from g3t_ros.mapping.fleet_config import MergeConfig
 from g3t_ros.settings import (
     Setting,
     at_least,
@@ -56,6 +58,18 @@ def _intrinsics(v: list) -> str | None:
     if v == [0.0] * 4 or (v[0] > 0 and v[1] > 0):
         return None
     return "needs fx, fy > 0 (or all zeros to use camera or camera_info)"
+
+
+_ROBOT_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*$")
+RESERVED_ROBOTS = ("prior", "session")  # the fleet's names of a prior map and of this namespace's robot
+
+
+def _robot_names(names: list) -> str | None:
+    bad = [n for n in names if not _ROBOT_NAME.match(n) or n in RESERVED_ROBOTS]
+    if bad:
+        return (f"holds {bad}: robot namespaces are relative ROS names (robot1, fleet/robot2), not "
+                f"{' or '.join(RESERVED_ROBOTS)}")
+    return None if len(set(names)) == len(names) else "names a robot twice"
 
 
 @dataclass(frozen=True)
@@ -129,6 +143,13 @@ class MapperNodeOptions:
     resume: bool = setting(True, "With state_dir: start from the state found there (false: clear it first).")
     snapshot_every: int = setting(10, "With state_dir: write a mapper snapshot after every n-th chunk (a restart "
                                   "replays at most about 2 n journaled chunks).", at_least(1))
+    robots: list = setting([], "Robot namespaces to merge into one map, relative to this node's (e.g. [robot1, "
+                           "robot2]: their <robot>/g3t/chunk/* and <robot>/g3t/places): one mapper each, merged by "
+                           "place matching into the first robot's frame. Empty: this namespace's robot alone.",
+                           _robot_names, items=str)
+    prior_map: str = setting("", "An earlier run folder (its state/, as save_map and g3t map write it) or a mapper "
+                             "state directory: the robots relocalise against it by place matching and map in its "
+                             "frame. Empty: none.")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -137,7 +158,7 @@ class MapperNodeOptions:
 INFERENCE_PARAMS: tuple[Setting, ...] = (settings_of(BackendChoice) + settings_of(PipelineConfig)
                                          + settings_of(InferenceNodeOptions))
 MAPPER_PARAMS: tuple[Setting, ...] = (settings_of(MapperConfig, overrides=MAPPER_NODE_OVERRIDES)
-                                      + settings_of(MapperNodeOptions))
+                                      + settings_of(MergeConfig) + settings_of(MapperNodeOptions))
 NODE_PARAMS = {INFERENCE_NODE: INFERENCE_PARAMS, MAPPER_NODE: MAPPER_PARAMS}
 
 
@@ -163,18 +184,24 @@ def declare(node, specs: tuple[Setting, ...]) -> dict[str, Any]:
 
     Returns {name: value}; raises ParameterError listing every invalid value."""
     from rcl_interfaces.msg import ParameterDescriptor
-    from rclpy.exceptions import ParameterException
+    from rclpy.exceptions import ParameterException, ParameterUninitializedException
+    from rclpy.parameter import Parameter
 
     values, bad = {}, []
     for s in specs:
         descriptor = ParameterDescriptor(description=s.doc, read_only=not s.live)
+        # a list of names may be empty, which ROS cannot type by its value: declared as a string array
+        initial = Parameter.Type.STRING_ARRAY if isinstance(s.default, list) and s.items is str else s.default
         try:
-            node.declare_parameter(s.name, s.default, descriptor)
+            node.declare_parameter(s.name, initial, descriptor)
         except ParameterException as exc:  # wrong type given on the command line or in YAML
             bad.append(f"{s.name}: {exc}")
             values[s.name] = s.default
             continue
-        value = node.get_parameter(s.name).value
+        try:
+            value = node.get_parameter(s.name).value
+        except ParameterUninitializedException:  # a string array nobody set (or set to [] in a file)
+            value = s.default
         values[s.name] = list(value) if isinstance(s.default, list) else value
     bad += problems(specs, values) + backend_params_problems(values)
     if bad:
@@ -290,3 +317,9 @@ def offline_values(node_values: dict[str, dict[str, Any]]) -> tuple[dict, dict, 
     if "align_stride" in mapper:
         mapper["align_stride"] *= inference.get("transport_stride", InferenceNodeOptions().transport_stride)
     return _among(BackendChoice, inference), _among(PipelineConfig, inference), _among(MapperConfig, mapper)
+
+
+def merge_values(node_values: dict[str, dict[str, Any]]) -> dict:
+    """The MergeConfig values among the mapper node's parameters (``read_params_file``), for a
+    later session mapped without ROS (``g3t map --prior-map``)."""
+    return _among(MergeConfig, node_values[MAPPER_NODE])
