@@ -23,7 +23,7 @@ from g3t_ros.io.cameras import CameraPreset, camera_of_source
 from g3t_ros.io.sources import open_sequence, source_kind
 from g3t_ros.io.trajectory import Trajectory
 from g3t_ros.mapping.config import MapperConfig
-from g3t_ros.mapping.fleet import FleetRobot
+from g3t_ros.mapping.fleet import Fleet, FleetRobot
 from g3t_ros.mapping.mapper import ChunkReport, Mapper
 
 MEDIA_KINDS = ("images", "video")  # colour-only sources: no camera.yaml or preset is looked up
@@ -103,3 +103,32 @@ def map_sequence(frames: Iterable[Frame], pipeline: InferencePipeline, mapper: M
                     if gt else None)
     return MappedSequence(mapper, pipeline, chunks, reports, ground_truth, time.perf_counter() - t0)
 
+
+
+def map_robots(frames: dict[str, Iterable[Frame]], pipelines: dict[str, InferencePipeline], fleet: Fleet,
+               after_each_chunk: Callable[[str, ChunkReport], object] = lambda robot, report: None) -> dict:
+    """Several robots at once without ROS: one frame of each robot in turn (as concurrent streams)
+    through its pipeline into ``fleet`` (chunks, then their places), each flushed at its end, then
+    ``fleet.optimize()``; ``after_each_chunk(robot, report)`` after each chunk.  Returns each
+    robot's ground truth seen (a Trajectory, or None)."""
+    streams = {robot: iter(f) for robot, f in frames.items()}
+    gt: dict[str, list] = {robot: [] for robot in frames}
+
+    def add(robot: str, preds) -> None:
+        for pred in preds:
+            after_each_chunk(robot, fleet.add_chunk(robot, pred))
+        fleet.add_places(robot, pipelines[robot].take_places())
+
+    while streams:
+        for robot in list(streams):
+            frame = next(streams[robot], None)
+            if frame is None:
+                add(robot, pipelines[robot].flush())
+                del streams[robot]
+                continue
+            if frame.T_world_cam_gt is not None:
+                gt[robot].append((frame.stamp_ns, frame.T_world_cam_gt))
+            add(robot, pipelines[robot].push(frame))
+    fleet.optimize()
+    return {robot: Trajectory(np.array([s for s, _ in g], np.int64), np.array([T for _, T in g])) if g else None
+            for robot, g in gt.items()}

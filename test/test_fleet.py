@@ -143,3 +143,15 @@ def test_reset_keeps_the_prior_and_forgets_the_session():
     fleet.reset()
     assert not fleet.merged(SESSION) and len(fleet.mappers[SESSION].store) == 0
     assert len(fleet.mappers[PRIOR].store) == 1 and fleet.stats["places_indexed"] == 5
+
+
+def test_a_false_match_waiting_before_the_merge_is_rejected_when_the_true_ones_agree():
+    scene, fleet = Scene(), two_robots()
+    fleet.add_places("robot1", [scene.place(T0 + k, 1) for k in range(5)])
+    false = scene.place(T0 + 3, 2, G_1_r=simy3.matrix(np.array([2.0, 0.1, 1.0, np.radians(150.0)])))
+    fleet.add_places("robot2", [false])  # verified (its own geometry is consistent), but wrong
+    assert fleet.stats["matches_pending"] >= 1 and not fleet.merged("robot2")
+    fleet.add_places("robot2", [scene.place(T0 + k, 2) for k in range(3)])
+    assert fleet.merged("robot2") and fleet.stats["matches_pending"] == 0
+    assert fleet.stats["matches_rejected"]["inconsistent"] >= 1
+    np.testing.assert_allclose(fleet.T_merged_robot("robot2"), from_gravity_axes(G_1_2), atol=1e-6)

@@ -30,7 +30,7 @@ __all__ = [
     "EvalError", "associate", "align_trajectories", "ape_translation_rmse", "ape_rotation_rmse_deg",
     "delta_y_median", "rotation_error_deg", "rotation_accuracy", "gravity_errors_deg", "evaluate_gravity",
     "TrajectoryComparison", "compare_trajectories", "summarize", "evaluate_trajectories",
-    "vertical_axis_index", "AXES", "T_world_grav",
+    "vertical_axis_index", "AXES", "T_world_grav", "evaluate_jointly",
 ]
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -232,3 +232,27 @@ def evaluate_trajectories(est: Trajectory, gt: Trajectory, align: str = "sim3", 
     vertical_axis, S_gt_est (4x4 list), est_poses, gt_poses, skipped_lines_est/gt, max_diff_s.
     """
     return summarize(compare_trajectories(est, gt, align, vertical_axis, max_diff_ns))
+
+
+def evaluate_jointly(pairs: list[tuple[Trajectory, Trajectory]], align: str = "se3",
+                     max_diff_ns: int = 20_000_000) -> dict:
+    """Several estimates (e.g. robots in one merged map, which may share stamps) against their own
+    ground truths (in one world) under ONE alignment: each pair associated by stamp on its own,
+    then all positions aligned together.  Returns APE_t (m, over every pose), pairs, S_gt_est, and
+    ``parts``: APE_t and pairs of each estimate under that alignment."""
+    v = vertical_axis_index(2)
+    matched = []
+    for est, gt in pairs:
+        i_est, i_gt = associate(est.stamps_ns, gt.stamps_ns, max_diff_ns)
+        if i_est.size == 0:
+            raise EvalError("an estimate has no pose pairs with its ground truth")
+        matched.append((est.T_world_cam[i_est], gt.T_world_cam[i_gt]))
+    T_est = np.concatenate([e for e, _ in matched])
+    T_gt = np.concatenate([g for _, g in matched])
+    try:
+        S_gt_est = align_trajectories(T_est[:, :3, 3], T_gt[:, :3, 3], align, v)
+    except AlignmentError as err:
+        raise EvalError(str(err)) from err
+    parts = [{"APE_t": ape_translation_rmse(g, apply_similarity(S_gt_est, e)), "pairs": len(e)} for e, g in matched]
+    return {"APE_t": ape_translation_rmse(T_gt, apply_similarity(S_gt_est, T_est)), "pairs": len(T_est),
+            "align": align, "S_gt_est": S_gt_est.tolist(), "parts": parts}

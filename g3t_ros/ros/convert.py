@@ -41,6 +41,7 @@ NS_PER_S = 1_000_000_000
 INFO_VERSION = 1
 
 CHUNK_FIELDS = ("x", "y", "z", "confidence", "rgb")
+CHUNK_PART_TYPES = {"points": PointCloud2, "poses": Path, "info": String}  # the three messages of a chunk
 MAP_FIELDS = ("x", "y", "z", "rgb")
 
 

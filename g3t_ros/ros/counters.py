@@ -76,6 +76,9 @@ class MapperCounter(CounterName):
     PARTS_DISCARDED = "parts_discarded"
     PARTS_TIMED_OUT = "parts_timed_out"
     MAPS_PUBLISHED = "maps_published"
+    PLACES_RECEIVED = "places_received"
+    PLACES_INVALID = "places_invalid"  # g3t/places messages that do not fit the contract
+    PLACES_DROPPED = "places_dropped"  # waited too long for the worker (the inbox was full)
 
 
 class Counts(MutableMapping):

@@ -19,7 +19,8 @@ input is logged and counted; the counters go out on ``g3t/status`` (std_msgs/Str
 Outputs (relative names, ``/g3t/...`` at the root namespace; chunk frames and the gravity frame
 carry ``frame_prefix``): ``g3t/chunk/points``, ``g3t/chunk/poses``, ``g3t/chunk/info`` (see
 g3t_ros.ros.convert; the last ``chunk_history`` chunks kept for late or restarted subscribers),
-``g3t/camera_to_gravity`` (g3t_ros.ros.outputs).  Service ``~/flush`` (std_srvs/Trigger): end
+``g3t/camera_to_gravity`` and ``g3t/places`` (one per keyframe, for matching places across robots
+and sessions; g3t_ros.ros.outputs).  Service ``~/flush`` (std_srvs/Trigger): end
 of stream, predict the last partial chunk; returns once it is published.
 
 Restarts: with ``state_dir`` set, the node writes its resume point (next chunk id and the
@@ -98,7 +99,8 @@ class InferenceNode(Node):
                                        KeyframeSelector(p["keyframe_every"], p["keyframe_interval_s"]),
                                        pairer, intrinsics, decoder, raw)
         self._chunks = ChunkOutput(self, p["chunk_history"], p["transport_stride"],
-                                   p["frame_prefix"] + p["gravity_frame_id"], p["frame_prefix"])
+                                   p["frame_prefix"] + p["gravity_frame_id"], p["frame_prefix"],
+                                   places_history=p["chunk_history"] * p["chunk_size"])
         self._status = StatusReporter(self, INFERENCE_STATUS, "g3t_ros: inference_node", self.status,
                                       lambda s: f"{s[InferenceCounter.CHUNKS_PUBLISHED]} chunks, "
                                                 f"{s[InferenceCounter.FRAMES_DROPPED]} frames dropped",
@@ -223,6 +225,7 @@ class InferenceNode(Node):
                                   else InferenceCounter.CHUNKS_PUBLISHED)
             self.get_logger().info(f"{pred.kind} chunk {pred.chunk_id}: {pred.num_frames} frames "
                                    f"{pred.size_hw[1]}x{pred.size_hw[0]} ({pred.frame} frame)")
+        self._chunks.publish_places(self.pipeline.take_places())
         if preds and self._resume_path is not None:
             self._save_resume_point()
 

@@ -74,6 +74,12 @@ class MapState:
                               "chunk_seconds_max": max(seconds, self.chunk_seconds["chunk_seconds_max"])}
         return report
 
+    def add_places(self, places: list) -> None:
+        """Keep keyframes' places with the map (``Mapper.add_places``)."""
+        if places:
+            with self._lock:
+                self.mapper.add_places(places)
+
     def trajectory(self) -> Trajectory:
         with self._lock:
             return self.mapper.trajectory()

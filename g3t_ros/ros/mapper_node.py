@@ -13,6 +13,11 @@ assembly) and publishes (g3t_ros.ros.outputs)
 * ``g3t/pose`` PoseStamped, the newest keyframe's camera pose;
 * ``g3t/mapper/status`` std_msgs/String JSON counters, and ``/diagnostics`` (g3t_ros.ros.status).
 
+It also keeps the keyframes' places (``g3t/places``) with the map and saves them in its state
+(``state/places.npz``), so that a later session can relocalise against it (``prior_map``).  With
+the parameter ``robots`` (or ``prior_map``) set, ``main`` starts the multi-robot mapper instead
+(g3t_ros.ros.fleet_node).
+
 Services (std_srvs/Trigger): ``~/reset`` (empty map), ``~/save_map`` (waits until queued chunks
 are mapped, runs a final batch optimisation, then writes map.ply, trajectory.txt (TUM format,
 T_map_cam), chunks.json and the mapper state (``state/``, ``Mapper.load``) to ``save_dir``).
@@ -31,29 +36,26 @@ import pathlib
 import sys
 import threading
 
-from nav_msgs.msg import Path
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from g3t_ros.chunk import ChunkPrediction
 from g3t_ros.counting import CountingWarner
 from g3t_ros.mapping.mapper import Mapper, MapperConfig
 from g3t_ros.ros.chunk_parts import ChunkParts
-from g3t_ros.ros.convert import chunk_from_messages
+from g3t_ros.ros.convert import CHUNK_PART_TYPES, chunk_from_messages
 from g3t_ros.ros.counters import Counts, MapperCounter, NodeCounter
 from g3t_ros.ros.map_state import MapState
 from g3t_ros.ros.outputs import MapOutput
 from g3t_ros.ros.params import MAPPER_PARAMS, apply_live, config_of, declare
+from g3t_ros.ros.place_inbox import PlaceInbox
+from g3t_ros.ros.places_msg import place_from_msg
 from g3t_ros.ros.runtime import ServiceOffload, reliable_qos, spin_node, steady_clock, subscription_events
 from g3t_ros.ros.status import StatusReporter
 from g3t_ros.ros.tf import MapTf
-from g3t_ros.ros.topics import CHUNK_TOPICS, MAPPER_STATUS
-from g3t_ros.ros.worker import Worker
-
-DRAIN_TIMEOUT_S = 120.0  # longest ~/save_map and ~/reset wait for the queued chunks
-PART_TYPES = {"points": PointCloud2, "poses": Path, "info": String}
+from g3t_ros.ros.topics import CHUNK_TOPICS, MAPPER_STATUS, PLACES
+from g3t_ros.ros.worker import DRAIN_TIMEOUT_S, Worker
 
 
 def mapper_config(p: dict) -> MapperConfig:
@@ -71,6 +73,7 @@ class MapperNode(Node):
         self._map = MapState(mapper_config(p), p["state_dir"], p["resume"], p["snapshot_every"],
                              self._on_state_write_error)
         self._parts = ChunkParts(self._skip, p["pairing_timeout_s"])
+        self._places = PlaceInbox()
         self._output = MapOutput(self, p["frame_prefix"] + p["map_frame_id"])
         self._tf = MapTf(self, p["frame_prefix"] + p["map_frame_id"], p["odom_frame"])
         self._camera_frame = ""  # the images' frame id, as the newest chunk's info names it
@@ -85,8 +88,11 @@ class MapperNode(Node):
         qos = reliable_qos(p["queue_size"], latched=True)
         for part, topic in CHUNK_TOPICS.items():
             events = subscription_events(lambda policy, topic=topic: self._on_incompatible(topic, policy))
-            self.create_subscription(PART_TYPES[part], topic, lambda msg, part=part: self._on_part(part, msg),
+            self.create_subscription(CHUNK_PART_TYPES[part], topic, lambda msg, part=part: self._on_part(part, msg),
                                      qos, event_callbacks=events)
+        self.create_subscription(PointCloud2, PLACES, self._on_places, reliable_qos(1000, latched=True),
+                                 event_callbacks=subscription_events(lambda policy: self._on_incompatible(PLACES,
+                                                                                                         policy)))
         self._offload = ServiceOffload(self)  # reset and save_map wait for the worker
         self._offload.create_service(Trigger, "~/reset", self._on_reset)
         self._offload.create_service(Trigger, "~/save_map", self._on_save)
@@ -141,6 +147,24 @@ class MapperNode(Node):
                            f"chunk queue full ({self._worker.capacity}): dropped chunk {dropped[0].chunk_id}")
         self._status.publish()  # chunks_received: a replay saves the map once every chunk is here
 
+    def _on_places(self, msg) -> None:
+        try:
+            place = place_from_msg(msg)
+        except ValueError as exc:  # MessageError
+            with self._lock:
+                self._skip(MapperCounter.PLACES_INVALID, f"places message discarded: {exc}")
+            return
+        with self._lock:
+            self.counters.add(MapperCounter.PLACES_RECEIVED)
+            if self._places.add("", place) is not None:
+                self._skip(MapperCounter.PLACES_DROPPED, "place inbox full: dropped the oldest place")
+
+    def _keep_places(self) -> None:
+        """Worker or service thread: the received places go to the map (kept and saved with it)."""
+        with self._lock:
+            places = self._places.take().get("", [])
+        self._map.add_places(places)
+
     def _on_timer(self) -> None:
         with self._lock:
             self._parts.expire()
@@ -158,6 +182,7 @@ class MapperNode(Node):
     # ------------------------------------------------------------------ worker thread
     def _process(self, item: tuple[ChunkPrediction, int]) -> None:
         pred, seq = item
+        self._keep_places()
         report = self._map.add(pred, seq)
         with self._lock:
             self.counters.add(MapperCounter.CHUNKS_MAPPED if report.accepted
@@ -194,6 +219,7 @@ class MapperNode(Node):
 
     def _on_save(self, request, response):
         drained = self._drain()
+        self._keep_places()
         out = pathlib.Path(self.p["save_dir"])
         try:
             poses = self._map.save(out)
@@ -215,6 +241,7 @@ class MapperNode(Node):
         with self._lock:
             self.counters.add(MapperCounter.CHUNKS_RESET, queued)
             self.counters.add(MapperCounter.PARTS_DISCARDED, self._parts.clear())
+            self._places.clear()
         self._drain()
         self._map.reset()
         self._publish_map()
@@ -241,8 +268,16 @@ class MapperNode(Node):
         self._offload.close()
 
 
+def mapper_node_for_parameters() -> Node:
+    """A MapperNode, or the multi-robot FleetMapperNode when ``robots`` or ``prior_map`` is set
+    (read by a short-lived probe node of the same name, so the same overrides apply)."""
+    from g3t_ros.ros.fleet_node import FleetMapperNode, wants_fleet
+
+    return FleetMapperNode() if wants_fleet() else MapperNode()
+
+
 def main(argv=None) -> int:
-    return spin_node(MapperNode, argv)
+    return spin_node(mapper_node_for_parameters, argv)
 
 
 if __name__ == "__main__":

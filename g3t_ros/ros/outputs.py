@@ -6,7 +6,8 @@ Inference node (``ChunkOutput``): ``g3t/chunk/info``, ``g3t/chunk/poses``, ``g3t
 RELIABLE + TRANSIENT_LOCAL with the newest ``history`` chunks kept for subscribers that join late
 (a mapper or recorder started later, or restarted); ``g3t/camera_to_gravity``, one PoseStamped
 per sequential keyframe (orientation = R_grav_cam, stamp = source image stamp, each stamp once
-and increasing).
+and increasing); ``g3t/places``, one PointCloud2 per keyframe (``g3t_ros.ros.places_msg``), latched
+with the places of about the chunks in the history.
 
 Mapper node (``MapOutput``): ``g3t/map`` (PointCloud2 x, y, z, rgb) and ``g3t/path`` (every
 keyframe's camera pose), both latched, and ``g3t/pose`` (the newest keyframe's), in
@@ -23,15 +24,19 @@ from std_msgs.msg import String
 
 from g3t_ros.chunk import ChunkPrediction
 from g3t_ros.io.trajectory import Trajectory
+from g3t_ros.places.place import Place
 from g3t_ros.ros import convert
+from g3t_ros.ros.places_msg import place_msg
 from g3t_ros.ros.runtime import publisher_events, reliable_qos
-from g3t_ros.ros.topics import CAMERA_TO_GRAVITY, CHUNK_TOPICS, MAP, PATH, POSE
+from g3t_ros.ros.topics import CAMERA_TO_GRAVITY, CHUNK_TOPICS, MAP, PATH, PLACES, POSE
 
 
 class ChunkOutput:
-    def __init__(self, node: Node, history: int, stride: int, gravity_frame_id: str, frame_prefix: str = ""):
+    def __init__(self, node: Node, history: int, stride: int, gravity_frame_id: str, frame_prefix: str = "",
+                 places_history: int = 1):
         """``frame_prefix`` goes before the chunk frames' names (``<prefix>g3t_chunk_<id>``);
-        ``gravity_frame_id`` is used as given (the node prefixes it too)."""
+        ``gravity_frame_id`` is used as given (the node prefixes it too); ``places_history``: places
+        kept for late subscribers."""
         self._stride, self._gravity_frame_id, self._frame_prefix = stride, gravity_frame_id, frame_prefix
         chunk_qos, events = reliable_qos(history, latched=True), publisher_events()
         self._points = node.create_publisher(PointCloud2, CHUNK_TOPICS["points"], chunk_qos,
@@ -40,6 +45,8 @@ class ChunkOutput:
         self._info = node.create_publisher(String, CHUNK_TOPICS["info"], chunk_qos, event_callbacks=events)
         self._gravity = node.create_publisher(PoseStamped, CAMERA_TO_GRAVITY, reliable_qos(100),
                                               event_callbacks=events)
+        self._places = node.create_publisher(PointCloud2, PLACES, reliable_qos(places_history, latched=True),
+                                             event_callbacks=events)
         self._newest_gravity_stamp = -1
 
     def publish(self, pred: ChunkPrediction) -> None:
@@ -53,6 +60,11 @@ class ChunkOutput:
             if stamp > self._newest_gravity_stamp:
                 self._gravity.publish(convert.rotation_stamped(R, int(stamp), self._gravity_frame_id))
                 self._newest_gravity_stamp = int(stamp)
+
+    def publish_places(self, places: list[Place]) -> None:
+        """One ``g3t/places`` message per place (after its chunk's messages)."""
+        for place in places:
+            self._places.publish(place_msg(place, self._frame_prefix))
 
 
 class MapOutput:

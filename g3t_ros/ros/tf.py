@@ -10,6 +10,8 @@ after each optimisation, for the newest keyframe (pose ``T_map_cam`` at stamp ``
 * otherwise ``map -> <camera frame>`` = ``T_map_cam`` (a hand-held camera with no robot model).
 
 Frame names carry the nodes' ``frame_prefix``; the camera frame is used as the images name it.
+With several robots (``mapper_node`` with ``robots``) the mapper also broadcasts, on ``/tf_static``,
+``map -> <robot>/map`` for each merged robot (``FleetTf``).
 """
 from __future__ import annotations
 
@@ -35,19 +37,26 @@ def transform_msg(T_parent_child: np.ndarray, parent: str, child: str, stamp_ns:
     return msg
 
 
+def tf2_module(node, what: str):
+    """The tf2_ros module, or None where it is not installed (ROS 2 from PyPI), said once in ``node``'s
+    log with ``what`` carries the transforms instead."""
+    try:
+        import tf2_ros
+    except ImportError:
+        node.get_logger().info(f"tf2_ros is not installed (ROS 2 from PyPI): this mapper publishes no TF; {what}")
+        return None
+    return tf2_ros
+
+
 class MapTf:
     """Broadcasts ``map -> odom`` or ``map -> camera`` (see the module docstring) on ``node``."""
 
     def __init__(self, node, map_frame: str, odom_frame: str):
         self._node, self._map_frame, self._odom_frame = node, map_frame, odom_frame
-        try:
-            import tf2_ros
-        except ImportError:
-            self.available = False
-            node.get_logger().info("tf2_ros is not installed (ROS 2 from PyPI): this mapper publishes no TF; "
-                                   "g3t/pose and g3t/path carry the camera poses")
+        tf2_ros = tf2_module(node, "g3t/pose and g3t/path carry the camera poses")
+        self.available = tf2_ros is not None
+        if not self.available:
             return
-        self.available = True
         self._broadcaster = tf2_ros.TransformBroadcaster(node)
         self._buffer = tf2_ros.Buffer() if odom_frame else None
         self._listener = tf2_ros.TransformListener(self._buffer, node) if odom_frame else None
@@ -78,3 +87,19 @@ class MapTf:
             return None
         r, p = t.transform.rotation, t.transform.translation
         return pose_from_tq(np.array([p.x, p.y, p.z]), np.array([r.x, r.y, r.z, r.w]))
+
+
+class FleetTf:
+    """Broadcasts ``merged map -> <robot map>`` (``T_merged_robot``, rigid) on ``/tf_static`` where tf2
+    exists (nothing otherwise: ``g3t/robots/<robot>/transform`` carries it).  Every robot's newest
+    transform goes out in each message: ``/tf_static`` keeps only the last one for late subscribers."""
+
+    def __init__(self, node):
+        tf2_ros = tf2_module(node, "g3t/robots/<robot>/transform carries each robot's transform")
+        self._broadcaster = None if tf2_ros is None else tf2_ros.StaticTransformBroadcaster(node)
+        self._newest: dict[str, TransformStamped] = {}  # child frame -> its newest transform
+
+    def publish(self, msg: TransformStamped) -> None:
+        if self._broadcaster is not None:
+            self._newest[msg.child_frame_id] = msg
+            self._broadcaster.sendTransform(list(self._newest.values()))

@@ -11,6 +11,7 @@ from g3t_ros.io.bag_layout import TUM_TOPICS
 CHUNK_POINTS, CHUNK_POSES, CHUNK_INFO = "g3t/chunk/points", "g3t/chunk/poses", "g3t/chunk/info"
 CHUNK_TOPICS = {"points": CHUNK_POINTS, "poses": CHUNK_POSES, "info": CHUNK_INFO}  # one chunk's three parts
 CAMERA_TO_GRAVITY = "g3t/camera_to_gravity"
+PLACES = "g3t/places"
 MAP, PATH, POSE, GRID = "g3t/map", "g3t/path", "g3t/pose", "g3t/grid"
 INFERENCE_STATUS, MAPPER_STATUS = "g3t/status", "g3t/mapper/status"
 PREFIX = "g3t/"
@@ -21,8 +22,23 @@ CONTRACT = {
     CAMERA_TO_GRAVITY: "geometry_msgs/msg/PoseStamped", MAP: "sensor_msgs/msg/PointCloud2",
     PATH: "nav_msgs/msg/Path", POSE: "geometry_msgs/msg/PoseStamped", GRID: "nav_msgs/msg/OccupancyGrid",
     INFERENCE_STATUS: "std_msgs/msg/String", MAPPER_STATUS: "std_msgs/msg/String",
+    PLACES: "sensor_msgs/msg/PointCloud2",
 }
-LATCHED = (MAP, PATH, GRID, CHUNK_POINTS, CHUNK_POSES, CHUNK_INFO)
+LATCHED = (MAP, PATH, GRID, CHUNK_POINTS, CHUNK_POSES, CHUNK_INFO, PLACES)
+# a mapper with robots: per robot, its path (nav_msgs/Path) and, once merged, its map frame's
+# transform into the merged map (geometry_msgs/TransformStamped), both latched
+ROBOT_PATH, ROBOT_TRANSFORM = "path", "transform"
+
+
+def robot_topic(robot: str, name: str) -> str:
+    """``g3t/robots/<robot>/<name>``: a mapper's output about one of its robots."""
+    return f"g3t/robots/{robot}/{name}"
+
+
+def in_namespace(namespace: str, topic: str) -> str:
+    """``topic`` of the pipeline in the relative ``namespace`` (``robot1/g3t/chunk/points``); the
+    topic itself for the node's own namespace ("")."""
+    return f"{namespace}/{topic}" if namespace else topic
 
 # the inference node's inputs (relative names) -> their TUM names, relative too so that a
 # namespace moves them (``/robot1/camera/rgb/image_color``); a user's -r image:=... wins

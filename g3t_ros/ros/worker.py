@@ -17,6 +17,7 @@ import time
 from collections import deque
 from typing import Any, Callable
 
+DRAIN_TIMEOUT_S = 120.0  # longest the nodes' services (save_map, reset) wait for the queued work
 
 class _InTurn:
     """A ``run_in_turn`` call in the queue."""
