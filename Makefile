@@ -31,7 +31,7 @@ demo: $(STAMP)
 	$(VENV)/bin/g3t demo --out demo_out
 
 bench: $(STAMP)
-	for b in align bag backend graph map model replay synth view; do $(VENV)/bin/g3t bench $$b --json || exit 1; done
+	for b in align bag backend graph map model places replay synth view; do $(VENV)/bin/g3t bench $$b --json || exit 1; done
 
 clean:
 	rm -rf $(VENV) build install log demo_out

@@ -16,6 +16,7 @@ BENCHMARKS = {
     "graph": "iSAM2 update per chunk on a 1,000-chunk graph; batch solve of 300 chunks",
     "map": "re-placing and packing a 1-million-point map",
     "model": "G3T / VGGT network time and peak memory",
+    "places": "place retrieval and verification per keyframe against a 10-robot, 1,000-keyframe database",
     "realism": "the Kinect-like synthetic sensor against freiburg1_rpy: error budget per 100 deg of motion",
     "replay": "end-to-end replay real-time factor and chunk transport over DDS",
     "soak": "2,000-keyframe soak of pipeline + mapper: resident memory, map size, queues",

@@ -5,7 +5,8 @@ single robot's), in its own z-up map frame; everything is keyed by robot, so tha
 both have a chunk 0 and share stamps.  The merge layer holds
 
 * the place database (``g3t_ros.places.PlaceDatabase``) of every robot's places, indexed once their
-  chunk is mapped (a place that arrives before its chunk waits for it);
+  chunk is mapped (a place that arrives before its chunk waits for it; the places of mappers given
+  at start, such as a prior map's, are indexed at once, not matched among themselves);
 * for every new place: retrieval of the ``place_top_k`` most similar places of *other* robots, each
   verified by the gravity-aware RANSAC (``g3t_ros.places.verify_places``; 4 DoF between metric
   robots, 5 otherwise), which gives ``T_ca_cb`` between the two chunk frames;
@@ -113,8 +114,10 @@ class Fleet:
                        "candidates_verified": 0, "matches_accepted": 0, "robot_graph_solves": 0,
                        "robot_graph_failures": 0}
         self.rejected = {reason: 0 for reason in REJECT_REASONS}
-        for robot, mapper in self.mappers.items():
-            self._match(robot, [p for p in mapper.places.values() if p.chunk_id in mapper.store])
+        for robot, mapper in self.mappers.items():  # given mappers' places are indexed, not matched
+            for place in mapper.places.values():
+                if place.chunk_id in mapper.store and place.count >= self.config.place.min_inliers:
+                    self.counts["places_indexed"] += self.database.add(robot, int(place.stamp_ns), place.words)
 
     def reset(self) -> None:
         """Forget every robot's map (but those of ``keep``) and every match."""

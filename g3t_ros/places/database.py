@@ -48,12 +48,14 @@ class PlaceDatabase:
 
     def clear(self) -> None:
         self._groups: list[str] = []
+        self._group_ids: dict[str, int] = {}
+        self._entry_group = np.zeros(0, np.int64)  # group id of each entry
         self._keys: list[Hashable] = []
         self._index: dict[tuple[str, Hashable], int] = {}
         self._df = np.zeros(TERMS, np.int64)
         self._sorted = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64))  # term, entry, count
         self._norms = np.zeros(0, np.float64)  # of the entries in the sorted part
-        self._tail: list[tuple[int, np.ndarray, np.ndarray]] = []  # (entry, terms, counts)
+        self._tail: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (terms, entry, counts) per recent entry
         self._tail_size = 0
 
     def __len__(self) -> int:
@@ -72,27 +74,32 @@ class PlaceDatabase:
             return False
         entry = len(self._keys)
         self._index[(group, key)] = entry
-        self._groups.append(group)
         self._keys.append(key)
+        group_id = self._group_ids.setdefault(group, len(self._group_ids))
+        if group_id == len(self._groups):
+            self._groups.append(group)
+        self._entry_group = np.append(self._entry_group, group_id)
         self._df[terms] += 1
-        self._tail.append((entry, terms, counts))
+        self._tail.append((terms, np.full(terms.size, entry), counts))
         self._tail_size += terms.size
         if self._tail_size > MERGE_FRACTION * self._sorted[0].size:
             self._merge_tail()
         return True
 
-    def _idf(self) -> np.ndarray:
-        with np.errstate(divide="ignore"):
-            return np.where(self._df > 0, np.log(max(len(self), 1) / np.maximum(self._df, 1)), 0.0)
+    def _idf(self, terms: np.ndarray) -> np.ndarray:
+        """idf of terms some entry holds (df > 0)."""
+        return np.log(len(self) / self._df[terms])
+
+    def _tail_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if len(self._tail) > 1:
+            self._tail = [tuple(np.concatenate([t[k] for t in self._tail]) for k in range(3))]
+        return self._tail[0]
 
     def _merge_tail(self) -> None:
-        term, entry, count = self._sorted
-        parts = [(term, entry, count)] + [(t, np.full(t.size, e), c) for e, t, c in self._tail]
-        term, entry, count = (np.concatenate([p[k] for p in parts]) for k in range(3))
+        term, entry, count = (np.concatenate([self._sorted[k], self._tail_arrays()[k]]) for k in range(3))
         order = np.argsort(term, kind="stable")
         self._sorted = (term[order], entry[order], count[order])
-        idf = self._idf()
-        self._norms = np.sqrt(np.bincount(entry, weights=(count * idf[term]) ** 2, minlength=len(self)))
+        self._norms = np.sqrt(np.bincount(entry, weights=(count * self._idf(term)) ** 2, minlength=len(self)))
         self._tail, self._tail_size = [], 0
 
     def query(self, words: np.ndarray, top_k: int, exclude_group: str | None = None,
@@ -100,33 +107,36 @@ class PlaceDatabase:
         """The ``top_k`` entries most similar to a place's words, best first, scores above
         ``min_score``, leaving out ``exclude_group``'s entries."""
         q_terms, q_counts = terms_of(words)
-        if q_terms.size == 0 or not len(self):
+        q_terms, q_counts = q_terms[self._df[q_terms] > 0], q_counts[self._df[q_terms] > 0]  # terms nobody holds
+        if q_terms.size == 0:
             return []
-        idf = self._idf()
-        q_weight = q_counts * idf[q_terms]
+        q_idf = self._idf(q_terms)
+        q_weight = q_counts * q_idf
         q_norm = float(np.linalg.norm(q_weight))
         if q_norm == 0.0:
             return []
-        scores = np.zeros(len(self))
+        dots = np.zeros(len(self))
         term, entry, count = self._sorted
         lo, hi = np.searchsorted(term, q_terms, "left"), np.searchsorted(term, q_terms, "right")
         lengths = hi - lo
         if lengths.sum():
-            starts = np.repeat(lo - np.concatenate(([0], np.cumsum(lengths)[:-1])), lengths)
-            rows = np.arange(int(lengths.sum())) + starts
-            weights = np.repeat(q_weight * idf[q_terms], lengths) * count[rows]
-            dots = np.bincount(entry[rows], weights=weights, minlength=len(self))
-            norms = np.zeros(len(self))
-            norms[: self._norms.size] = self._norms
-            with np.errstate(divide="ignore", invalid="ignore"):
-                scores = np.where(norms > 0, dots / np.where(norms > 0, norms, 1.0), 0.0)
-        for e, t, c in self._tail:  # recent entries, scored with the current idf
-            shared, i_q, i_e = np.intersect1d(q_terms, t, assume_unique=True, return_indices=True)
-            norm = float(np.linalg.norm(c * idf[t]))
-            if shared.size and norm > 0:
-                scores[e] = float(np.sum(q_weight[i_q] * c[i_e] * idf[shared])) / norm
-        scores /= q_norm
-        if exclude_group is not None:
-            scores[np.array(self._groups) == exclude_group] = -np.inf
+            rows = np.arange(int(lengths.sum())) + np.repeat(lo - np.concatenate(([0], np.cumsum(lengths)[:-1])),
+                                                             lengths)
+            dots += np.bincount(entry[rows], weights=np.repeat(q_weight * q_idf, lengths) * count[rows],
+                                minlength=len(self))
+        norms = np.zeros(len(self))
+        norms[: self._norms.size] = self._norms
+        if self._tail:  # recent entries, scored and normed with the current idf
+            t_term, t_entry, t_count = self._tail_arrays()
+            dense = np.zeros(TERMS)
+            dense[q_terms] = q_weight * q_idf
+            t_idf = self._idf(t_term)
+            dots += np.bincount(t_entry, weights=dense[t_term] * t_count, minlength=len(self))
+            norms += np.sqrt(np.bincount(t_entry, weights=(t_count * t_idf) ** 2, minlength=len(self)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scores = np.where(norms > 0, dots / (np.where(norms > 0, norms, 1.0) * q_norm), 0.0)
+        if exclude_group in self._group_ids:
+            scores[self._entry_group == self._group_ids[exclude_group]] = -np.inf
         best = np.argsort(-scores, kind="stable")[:top_k]
-        return [Hit(self._groups[i], self._keys[i], float(scores[i])) for i in best if scores[i] > min_score]
+        return [Hit(self._groups[self._entry_group[i]], self._keys[i], float(scores[i])) for i in best
+                if scores[i] > min_score]

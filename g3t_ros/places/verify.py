@@ -5,7 +5,9 @@ metric (scale held at 1), 5 otherwise; never a tilt.  Putative matches are mutua
 descriptors at most ``max_hamming`` bits apart (``g3t_ros.features.mutual_nearest``).  Each RANSAC
 hypothesis is solved from two of them (``g3t_ros.geometry.minimal``, all hypotheses at once); a
 match is an inlier when its 3-D distance after the transform is below ``inlier_rel`` x the spread
-of place a's matched points (median distance from their centroid).  The best hypothesis is refit
+of place a's matched points (median distance from their centroid).  Hypotheses are scored
+preemptively: all of them on ``PREEMPTIVE_POINTS`` random matches, the best ``PREEMPTIVE_KEEP`` on
+every match (a tenth of the work for 750 matches).  The best hypothesis is refit
 on its inliers with GA-Procrustes (``g3t_ros.geometry.ga_procrustes``, scale held for metric
 places), the inliers taken again and refit once more.  Hypotheses are drawn from a generator
 seeded by the caller (the mapper seeds it with the two stamps), so a verification repeats exactly.
@@ -24,6 +26,7 @@ from g3t_ros.places.place import Place
 from g3t_ros.places.words import hamming
 
 REFITS = 2
+PREEMPTIVE_POINTS, PREEMPTIVE_KEEP = 64, 8
 
 
 class PlaceRejected(Exception):
@@ -55,6 +58,11 @@ def putative_matches(a: Place, b: Place, max_hamming: int) -> tuple[np.ndarray, 
     return ia[close], ib[close]
 
 
+def _inliers(params: np.ndarray, src: np.ndarray, dst: np.ndarray, tau: float) -> np.ndarray:
+    """(H, M) bool: match m an inlier of hypothesis h (3-D distance below ``tau``)."""
+    return np.sum((apply_params(params, src) - dst[None]) ** 2, axis=2) < tau * tau
+
+
 def verify_places(a: Place, b: Place, config: PlaceMatchConfig, with_scale: bool,
                   rng: np.random.Generator) -> PlaceMatch:
     """Verify that places ``a`` and ``b`` see the same place; raises PlaceRejected otherwise."""
@@ -74,8 +82,11 @@ def verify_places(a: Place, b: Place, config: PlaceMatchConfig, with_scale: bool
     params, valid = simy3_from_two_points(xyz_b[pairs], xyz_a[pairs], with_scale)
     if not valid.any():
         raise PlaceRejected("degenerate", "every minimal set lies on a vertical line")
-    residuals = np.linalg.norm(apply_params(params[valid], xyz_b) - xyz_a[None], axis=2)
-    inliers = residuals[int(np.argmax((residuals < tau).sum(axis=1)))] < tau
+    params = params[valid]
+    sample = rng.choice(n, min(n, PREEMPTIVE_POINTS), replace=False)
+    best = np.argsort(-_inliers(params, xyz_b[sample], xyz_a[sample], tau).sum(axis=1), kind="stable")
+    hits = _inliers(params[best[:PREEMPTIVE_KEEP]], xyz_b, xyz_a, tau)
+    inliers = hits[int(np.argmax(hits.sum(axis=1)))]
     T = None
     for _ in range(REFITS):
         if inliers.sum() < 3:
