@@ -120,3 +120,43 @@ def test_the_fleet_node_counts_bad_places_and_reports_each_robot(ros_context, tm
 def test_bad_fleet_parameters_are_one_clear_error(ros_context, params, message):
     with pytest.raises(ValueError, match=message):
         _node(ros_context, params)
+
+
+def test_the_fleet_node_with_a_prior_map_relocalises_its_session(ros_context, tmp_path):
+    """mapper_node with prior_map alone: this namespace's chunks and places are the session, which
+    relocalises against the prior map; save_map writes it as g3t map --prior-map does."""
+    from std_srvs.srv import Trigger
+    from test_fleet import G_1_2, T0, Scene, chunk
+
+    from g3t_ros.io.trajectory import read_tum_trajectory
+    from g3t_ros.mapping.mapper import Mapper
+    from g3t_ros.mapping.robot_graph import from_gravity_axes
+    from g3t_ros.ros import convert
+    from g3t_ros.ros.places_msg import place_msg
+
+    scene, prior = Scene(), Mapper()
+    prior.add_chunk(chunk(0, [T0 + k for k in range(5)]))
+    prior.add_places([scene.place(T0 + k, 1) for k in range(5)])
+    prior.save(tmp_path / "earlier" / "state")
+    node = _node(ros_context, {"prior_map": str(tmp_path / "earlier"), "save_dir": str(tmp_path / "later")})
+    try:
+        pred = chunk(0, [T0 + 100 + k for k in range(4)])
+        for part, msg in (("info", convert.chunk_info_msg(pred)), ("poses", convert.chunk_poses_msg(pred)),
+                          ("points", convert.chunk_cloud_msg(pred))):
+            node._on_part("session", part, msg)
+        for k in range(4):
+            node._on_places("session", place_msg(scene.place(T0 + 100 + k, 2)))
+        assert node._worker.drain(10)
+        status = node.status()
+        assert status["robots"]["session"]["merged"] and status["robots"]["prior"]["merged"]
+        response = node._on_save(Trigger.Request(), Trigger.Response())
+        assert response.success, response.message
+    finally:
+        node.close()
+        node.destroy_node()
+    merge = json.loads((tmp_path / "later" / "merge.json").read_text())
+    assert merge["localised"] is True and merge["matches"] >= 3
+    np.testing.assert_allclose(merge["T_prior_new"], from_gravity_axes(G_1_2), atol=1e-6)
+    traj = read_tum_trajectory(tmp_path / "later" / "trajectory.txt")
+    np.testing.assert_allclose(traj.T_world_cam[0], from_gravity_axes(G_1_2) @ Mapper.load(
+        tmp_path / "later" / "state").trajectory().T_world_cam[0], atol=1e-5)
