@@ -323,3 +323,57 @@ def test_a_loop_chunk_the_backend_cannot_build_frees_nearby_queries():
     loop_calls = [stamps for _, kind, stamps in backend.calls if kind == "loop"]
     assert loop_calls == [[1_004, 1_005, 1_006, 1_033, 1_034, 1_035], [1_011, 1_012, 1_013, 1_035, 1_036, 1_037]]
     assert not [p for p in out if p.kind == "loop"] and pipeline.stats["loop_chunks"] == 0
+
+
+class PointmapBackend(RecordingBackend):
+    """RecordingBackend whose pointmap pixel (u, v) of frame i holds (u, v, stamp), confidence 1, at
+    half the image resolution (as a network's pointmap is not at the image's)."""
+
+    def predict(self, frames, chunk_id, kind="sequential"):
+        pred = super().predict(frames, chunk_id, kind)
+        n, (h, w) = pred.num_frames, frames[0].size_hw
+        v, u = np.mgrid[0:h // 2, 0:w // 2]
+        pred.points = np.stack([np.broadcast_to(u, (n, h // 2, w // 2)), np.broadcast_to(v, (n, h // 2, w // 2)),
+                                np.broadcast_to(pred.stamps[:, None, None], (n, h // 2, w // 2))],
+                               axis=-1).astype(np.float32)
+        pred.conf = np.ones((n, h // 2, w // 2), np.float32)
+        pred.colors = pred.colors[:, ::2, ::2]
+        return pred
+
+
+def test_pipeline_makes_one_place_per_keyframe_from_its_first_chunk_at_its_keypoints():
+    backend = PointmapBackend()
+    pipeline = InferencePipeline(backend, PipelineConfig(chunk_size=5, overlap=2, keyframe_every=1, loops=False))
+    frames = [Frame(stamp_ns=100 + i, rgb=textured(i), depth=np.full((240, 320), 2.0, np.float32), K=np.eye(3))
+              for i in range(11)]
+    places, chunks = [], []
+    for f in frames:
+        chunks += pipeline.push(f)
+        places += pipeline.take_places()
+    chunks += pipeline.flush()
+    places += pipeline.take_places()
+    assert [p.stamp_ns for p in places] == [f.stamp_ns for f in frames]  # each keyframe once, in order
+    first_chunk = {s: c.chunk_id for c in reversed(chunks) for s in c.stamps.tolist()}
+    assert [p.chunk_id for p in places] == [first_chunk[p.stamp_ns] for p in places]
+    for place, f in zip(places, frames):
+        uv = np.rint((orb_features(f.rgb).uv + 0.5) * 0.5 - 0.5)  # the default: each axis scaled
+        assert place.count == len(uv) > 50 and np.all(place.xyz_chunk[:, 2] == f.stamp_ns)  # its own frame's points
+        np.testing.assert_array_equal(place.xyz_chunk[:, :2], uv)  # sampled at each keypoint
+    assert pipeline.stats["places"] == len(frames)
+    off = InferencePipeline(PointmapBackend(), PipelineConfig(chunk_size=5, overlap=2, keyframe_every=1, loops=False,
+                                                              places=False))
+    for f in frames:
+        off.push(f)
+    assert off.take_places() == [] and off.stats["places"] == 0
+
+
+def test_backends_map_keypoints_onto_their_pointmap_grid():
+    from g3t_ros.backends.network import G3TBackend
+    from g3t_ros.model.preprocess import crop_resize_for
+
+    uv = np.array([[0.0, 0.0], [319.0, 239.0], [100.5, 20.25]])
+    np.testing.assert_array_equal(RecordingBackend().pointmap_uv(uv, (240, 320), (240, 320)), uv)  # rgbd: same grid
+    np.testing.assert_allclose(RecordingBackend().pointmap_uv(uv, (240, 320), (120, 160)), (uv + 0.5) / 2 - 0.5)
+    for hw in ((480, 640), (640, 480)):  # landscape: resized; portrait: resized and centre-cropped
+        net = crop_resize_for(*hw)
+        np.testing.assert_allclose(G3TBackend.pointmap_uv(None, uv, hw, net.net_hw), net.pixels_to_network(uv))
