@@ -73,6 +73,9 @@ class PipelineConfig:
         return asdict(self)
 
 
+UNTAKEN_CHUNKS = 10  # places kept for ``take_places``: this many chunks' keyframes; older ones are dropped
+
+
 @dataclass
 class _Keyframe:
     index: int
@@ -116,9 +119,10 @@ class InferencePipeline:
         self.counters = {"frames_in": 0, "frames_invalid": 0, "keyframes": 0, "keyframes_without_depth": 0,
                          "keyframes_without_intrinsics": 0, "keyframes_without_imu": 0, "chunks": 0,
                          "chunks_too_few_keyframes": 0, "loop_chunks": 0, "chunk_cuts": 0, "backend_failures": 0,
-                         "loop_failures": 0, "loops_unverified": 0, "places": 0, "places_camera_frame": 0}
+                         "loop_failures": 0, "loops_unverified": 0, "places": 0, "places_camera_frame": 0,
+                         "places_not_taken": 0}
         self._skip = CountingWarner(log, self.counters)
-        self._places: list[Place] = []  # made, not yet taken
+        self._places: list[Place] = []  # made, not yet taken (at most UNTAKEN_CHUNKS chunks' worth)
         self._newest_place_stamp = -1
         self.last_chunk_seconds = float("nan")  # wall time of the newest successful backend call
         self.max_chunk_seconds = 0.0
@@ -232,7 +236,8 @@ class InferencePipeline:
 
     def take_places(self) -> list[Place]:
         """The places made since the last call, in stamp order (one per keyframe, from the first
-        sequential chunk holding it)."""
+        sequential chunk holding it; at most ``UNTAKEN_CHUNKS`` chunks' worth wait, the older ones
+        are dropped and counted as ``places_not_taken``)."""
         places, self._places = self._places, []
         return places
 
@@ -256,6 +261,10 @@ class InferencePipeline:
             self._places.append(place_of(frame.stamp_ns, pred.chunk_id, pred.points[i], pred.conf[i], uv,
                                          features.desc, self.config.place_conf_rel))
             self.counters["places"] += 1
+        excess = len(self._places) - UNTAKEN_CHUNKS * self.config.chunk_size
+        if excess > 0:  # a caller that never takes them (a benchmark driving the pipeline alone)
+            del self._places[:excess]
+            self.counters["places_not_taken"] += excess
 
     def _predict(self, frames: list[Frame], kind: ChunkKind) -> ChunkPrediction | None:
         chunk_id = self._next_chunk_id
