@@ -16,7 +16,8 @@ points, one per voxel), per robot ``g3t/robots/<robot>/path`` and ``g3t/robots/<
 (g3t_ros.ros.fleet_outputs), ``g3t/mapper/status`` and ``/diagnostics`` (the counters, ``merge``:
 place matches accepted and rejected by reason, ``robots``: per robot ``merged``,
 ``merged_at_keyframe``, ...).  ``g3t/path`` and ``g3t/pose`` are not published: each robot has its
-path.  How a subscriber learns of a merge, which moves a robot's poses at once: its transform topic
+path; nor ``g3t/grid`` (the occupancy grid is not merged yet; its parameters are read-only here).
+How a subscriber learns of a merge, which moves a robot's poses at once: its transform topic
 gets its first message, its path's frame id turns from ``<robot>/map`` to ``map`` and its status
 entry says ``merged: true`` with the keyframe; a later re-solve sends a new transform.
 
@@ -28,6 +29,7 @@ yet: a clear error at start.
 """
 from __future__ import annotations
 
+import dataclasses
 import pathlib
 import threading
 
@@ -56,6 +58,9 @@ from g3t_ros.ros.topics import CHUNK_TOPICS, MAPPER_STATUS, PLACES, in_namespace
 from g3t_ros.ros.worker import DRAIN_TIMEOUT_S, Worker
 
 FLEET_PARAMS = ("robots", "prior_map")
+# no occupancy grid here (not merged yet): its live parameters are read-only in this node
+FLEET_NODE_PARAMS = tuple(dataclasses.replace(s, live=False) if s.name.startswith("grid_") else s
+                          for s in MAPPER_PARAMS)
 PLACES_READY = "places ready"  # worker item: take the places waiting in the inbox
 
 
@@ -74,7 +79,7 @@ def wants_fleet() -> bool:
 class FleetMapperNode(Node):
     def __init__(self, **kwargs):
         super().__init__("mapper_node", **kwargs)
-        p = self.p = declare(self, MAPPER_PARAMS)
+        p = self.p = declare(self, FLEET_NODE_PARAMS)
         if p["state_dir"]:
             raise ParameterError("state_dir is not supported with robots or prior_map yet: leave state_dir empty")
         prior = load_prior(p["prior_map"]) if p["prior_map"] else None  # ValueError: one line, exit 2
@@ -110,7 +115,7 @@ class FleetMapperNode(Node):
         self._offload.create_service(Trigger, "~/reset", self._on_reset)
         self._offload.create_service(Trigger, "~/save_map", self._on_save)
         self.create_timer(1.0, self._on_timer, clock=steady_clock())
-        apply_live(self, MAPPER_PARAMS)
+        apply_live(self, FLEET_NODE_PARAMS)
         self.get_logger().info(f"merging {', '.join(robots)} into {robots[0]}'s map ({map_frame}); saving to "
                                f"{pathlib.Path(p['save_dir']).resolve()}")
         if prior is not None:
