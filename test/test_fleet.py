@@ -22,15 +22,15 @@ T0 = 1_600_000_000_000_000_000
 G_1_2 = simy3.matrix(np.array([1.0, 0.1, -0.5, np.radians(60.0)]))  # robot 2's chunk frame in robot 1's
 
 
-def chunk(chunk_id: int, stamps: list[int], seed: int = 0) -> ChunkPrediction:
-    """A metric gravity-frame chunk of still cameras at the chunk origin, 4x4-pixel pointmaps."""
+def chunk(chunk_id: int, stamps: list[int], seed: int = 0, metric: bool = True) -> ChunkPrediction:
+    """A gravity-frame chunk of still cameras at the chunk origin, 4x4-pixel pointmaps."""
     n = len(stamps)
     rng = np.random.default_rng(seed)
     points = (rng.uniform(-1, 1, (n, 4, 4, 3)) + [0, 0, 3]).astype(np.float32)
     return ChunkPrediction(chunk_id, "sequential", np.array(stamps, np.int64), "gravity", points,
                            np.ones((n, 4, 4), np.float32), np.full((n, 4, 4, 3), 128, np.uint8),
                            np.tile(np.eye(4), (n, 1, 1)), np.tile(np.eye(3), (n, 1, 1)),
-                           np.tile(np.diag([100.0, 100.0, 1.0]), (n, 1, 1)), metric=True)
+                           np.tile(np.diag([100.0, 100.0, 1.0]), (n, 1, 1)), metric=metric)
 
 
 class Scene:
@@ -155,3 +155,16 @@ def test_a_false_match_waiting_before_the_merge_is_rejected_when_the_true_ones_a
     assert fleet.merged("robot2") and fleet.stats["matches_pending"] == 0
     assert fleet.stats["matches_rejected"]["inconsistent"] >= 1
     np.testing.assert_allclose(fleet.T_merged_robot("robot2"), from_gravity_axes(G_1_2), atol=1e-6)
+
+
+def test_non_metric_robots_merge_with_their_scale():
+    """Network backends' maps are not metric: 5 DoF, the scale between the robots recovered too."""
+    G = simy3.matrix(np.array([1.0, 0.1, -0.5, np.radians(60.0), np.log(1.3)]))
+    scene, fleet = Scene(), Fleet(["robot1", "robot2"])
+    for r in ("robot1", "robot2"):
+        assert fleet.add_chunk(r, chunk(0, [T0 + k for k in range(5)], metric=False)).accepted
+    fleet.add_places("robot1", [scene.place(T0 + k, 1) for k in range(5)])
+    fleet.add_places("robot2", [scene.place(T0 + k, 2, G_1_r=G) for k in range(4)])
+    assert fleet.merged("robot2")
+    np.testing.assert_allclose(fleet.T_merged_robot("robot2"), from_gravity_axes(G), atol=1e-6)
+    assert fleet.robot_status("robot2")["T_merged_robot"]["scale"] == pytest.approx(1.3, abs=1e-6)
