@@ -84,12 +84,13 @@
       # Bundle-adjust each chunk over its ORB landmarks with depth: true, false, or auto (where dense
       # alignment is off).
       bundle_adjust: "auto"
-      # Input frames before each frame its keypoints are matched to for the bundle adjustment.
-      bundle_window: 1
+      # Input frames before each frame its keypoints are matched to for the bundle adjustment (guided by
+      # the tracked poses).
+      bundle_window: 6
       # Fewest frames seeing a landmark for it to be adjusted.
       bundle_min_views: 3
       # Levenberg-Marquardt iterations of the bundle adjustment.
-      bundle_iterations: 3
+      bundle_iterations: 2
       # Pixel noise (pixels) of the bundle adjustment's observations.
       bundle_pixel_sigma: 1.0
       # Depth noise of the observations: sigma_z = this x z^2 (1/m).
