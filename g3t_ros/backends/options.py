@@ -107,6 +107,10 @@ class RgbdOptions:
                                     "keyframe.", at_least(4))
     loop_min_inliers: int = setting(60, "Fewest inliers of the bridge between a loop chunk's halves (at least "
                                     "min_inliers).", at_least(4))
+    max_speed_m_s: float = setting(1.0, "A registration implying faster motion (m/s) from the last tracked frame "
+                                   "is refused (a wrong one with many inliers, e.g. onto a repeated texture, jumps); "
+                                   "the frame then tries its other parents.", positive)
+    max_rate_deg_s: float = setting(400.0, "... or turning faster than this (deg/s).", positive)
     max_skipped_frames: int = setting(2, "Untrackable frames in a row left out of a chunk before it is cut.",
                                       non_negative)
     distortion: list = setting([0.0] * 5, "OpenCV lens distortion [k1, k2, p1, p2, k3] (4, 5 or 8 numbers) of "

@@ -16,7 +16,11 @@ frame's window alone: a chunk tilted by its first frame's error tilts against it
 which GA-Procrustes cannot undo).  The poses stay as tracked.
 
 Registration: frame k is registered to the current keyframe (frame k-1 when that gives more
-inliers); a frame that keeps few inliers becomes the next keyframe.  This limits drift when the
+inliers); a frame that keeps few inliers becomes the next keyframe.  A weak registration is
+solved again with more RANSAC iterations (``ransac_retry_iters``), and one that would move the
+camera faster than a camera moves (``max_speed_m_s``, ``max_rate_deg_s``: a wrong registration
+onto a repeated texture, with many inliers) is refused, so that the frame tries its other
+parents.  This limits drift when the
 camera rotates back and forth.  A frame that registers to neither is tried against every other
 tracked frame of the chunk (relocalisation: after a blurred frame, the camera has often swung
 back to a view the chunk saw seconds before).  In a loop chunk the frames are two runs from distant places,
@@ -53,7 +57,8 @@ that do not overlap give "loop halves do not overlap").
 ``parent`` (index each frame was registered to, -1 for frame 0), ``n_features``,
 ``features_cached`` (how many input frames' features came from the feature cache),
 ``gravity_weight`` (accelerometer weight in [0, 1]), plus ``gravity`` ("accelerometer" or
-"none"), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage: "features",
+"none"), ``refused_jumps`` (registrations refused for implying faster motion than
+``max_speed_m_s`` / ``max_rate_deg_s``), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage: "features",
 "tracking" (PnP and dense alignment), "gravity" (the rolling-shutter re-solve and the gravity
 fusion), "pointmaps"; the features of later frames are extracted while earlier frames are
 tracked, so "tracking" counts only the time after the last frame's features were ready).
@@ -73,6 +78,7 @@ keyframe's as it arrives, so that a completed chunk is left only its tracking.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import threading
 import time
@@ -172,6 +178,7 @@ class RgbdBackend(Backend):
         self.bundle_iterations, self.bundle_pixel_sigma = o["bundle_iterations"], o["bundle_pixel_sigma"]
         self.bundle_depth_noise_per_m = o["bundle_depth_noise_per_m"]
         self.bundle_max_correction = o["bundle_max_correction"]
+        self.max_speed_m_s, self.max_rate_deg_s = o["max_speed_m_s"], o["max_rate_deg_s"]
         self.workers = o["workers"]
         self._orb = OrbExtractor(o["n_features"])
         self._features = _FeatureCache(o["feature_cache"])
@@ -286,7 +293,8 @@ class RgbdBackend(Backend):
             refine = ((lambda match, src, dst: pool.submit(self._refine, match, pending[src].result(),
                                                            pending[dst].result()))
                       if self.dense else None)
-            kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split, refine)
+            stamps_in_s = np.array([f.stamp_ns - frames[0].stamp_ns for f in frames], dtype=np.float64) * 1e-9
+            kept, pairs, cut_at = self._track(_Results(pending), Ks, kind, split, refine, stamps_in_s)
             pairs = [(parent, match.result() if isinstance(match, Future) else match) for parent, match in pairs]
         finally:  # a frame's input error (no depth, bad size) comes before any tracking error
             data = [f.result() for f in pending]
@@ -349,6 +357,7 @@ class RgbdBackend(Backend):
             "gravity_weight": weight.round(4).tolist(),
             "gravity": "none" if fused is None else "accelerometer",
             "dense_refined": sum(m.T_sparse is not None for _, m in pairs),
+            "refused_jumps": self.refused_jumps,
             "bundle": bundle_info,
             "timing_s": {"features": round(t1 - t0, 4), "tracking": round(t2 - t1, 4),
                          "bundle": round(t_bundle, 4), "gravity": round(t3 - t2 - t_bundle, 4),
@@ -364,7 +373,8 @@ class RgbdBackend(Backend):
             R_grav_cam=R_grav_cam, intrinsics=Ks[:n], metric=True, depth=depth,
             depth_conf=conf, info=info).validate()
 
-    def _track(self, data, Ks, kind, split, refine=None) -> tuple[list[int], list[tuple[int, PairMatch]], int | None]:
+    def _track(self, data, Ks, kind, split, refine=None,
+               stamps_s: np.ndarray | None = None) -> tuple[list[int], list[tuple[int, PairMatch]], int | None]:
         """Register every frame to an earlier tracked frame.
 
         Returns (kept, pairs, cut_at): ``kept`` the indices of the tracked frames in order,
@@ -386,7 +396,22 @@ class RgbdBackend(Backend):
         """
         kept: list[int] = [0]
         pairs: list[tuple[int, PairMatch]] = []
+        T_c0_kept = [np.eye(4)]  # the tracked frames' PnP poses in the first one's camera
         keyframe = 0
+        self.refused_jumps = 0  # registrations refused as implausible motion in this chunk (info)
+
+        def plausible(match: PairMatch, parent: int, k: int) -> bool:
+            """The motion ``match`` implies from the last tracked frame is one a camera makes:
+            at most ``max_speed_m_s`` and ``max_rate_deg_s`` (a wrong registration with many
+            inliers, e.g. onto a repeated texture, jumps)."""
+            if stamps_s is None:
+                return True
+            step = np.linalg.inv(T_c0_kept[-1]) @ T_c0_kept[parent] @ np.linalg.inv(match.T_dst_src)
+            dt = max(stamps_s[k] - stamps_s[kept[-1]], 1e-3)
+            ok = (np.linalg.norm(step[:3, 3]) <= self.max_speed_m_s * dt
+                  and rotation_error_deg(step[:3, :3], np.eye(3)) <= self.max_rate_deg_s * dt)
+            self.refused_jumps += not ok
+            return ok
         skipped: list[int] = []
         k = 0
         while k + 1 < len(data):
@@ -401,16 +426,19 @@ class RgbdBackend(Backend):
                 if best_n < self.loop_min_inliers:
                     best = None
             else:
+                accept = functools.partial(plausible, k=k)
                 best, best_n, best_parent = self._best_parent(data, Ks, kept, k, candidates, self.ransac_iters,
-                                                              enough=self.keyframe_inliers)
+                                                              enough=self.keyframe_inliers, accept=accept)
                 if best is None:  # lost: relocalise against the chunk's other tracked frames
                     others = [p for p in range(len(kept)) if p not in candidates]
-                    found = self._best_parent(data, Ks, kept, k, others, self.ransac_iters)
+                    found = self._best_parent(data, Ks, kept, k, others, self.ransac_iters, accept=accept)
                     if found[1] > best_n:
                         best, best_n, best_parent = found
-                best, best_n = self._retried(best, best_n, data[kept[best_parent]].features, data[k].features, Ks[k])
+                best, best_n = self._retried(best, best_n, data[kept[best_parent]].features, data[k].features, Ks[k],
+                                             functools.partial(plausible, parent=best_parent, k=k))
             if best is not None:
                 pairs.append((best_parent, best if refine is None else refine(best, kept[best_parent], k)))
+                T_c0_kept.append(T_c0_kept[best_parent] @ np.linalg.inv(best.T_dst_src))
                 kept.append(k)
                 skipped = []
                 if best_parent != keyframe or best_n < self.keyframe_inliers or k == split:
@@ -472,20 +500,22 @@ class RgbdBackend(Backend):
         return result.T_c0_cam, summary
 
     def _best_parent(self, data, Ks, kept: list[int], k: int, parents, ransac_iters: int,
-                     enough: int | None = None) -> tuple[PairMatch | None, int, int]:
+                     enough: int | None = None, accept=None) -> tuple[PairMatch | None, int, int]:
         """(match, inliers, parent) of the ``parents`` (indices into ``kept``) frame ``k`` registers
         to with the most inliers (the match None when even those are too few); stops at the first
-        with ``enough``."""
+        with ``enough``.  A match that ``accept(match, parent)`` refuses counts as none."""
         best, best_n, best_parent = None, -1, -1
         for p in parents:
             match, n = self._match(data[kept[p]].features, data[k].features, Ks[k], ransac_iters)
+            if match is not None and accept is not None and not accept(match, p):
+                match, n = None, 0
             if n > best_n:
                 best, best_n, best_parent = match, n, p
             if enough is not None and n >= enough:
                 break
         return best, best_n, best_parent
 
-    def _retried(self, match: PairMatch | None, n: int, src, dst, K) -> tuple[PairMatch | None, int]:
+    def _retried(self, match: PairMatch | None, n: int, src, dst, K, accept) -> tuple[PairMatch | None, int]:
         """A weak registration (fewer than ``keyframe_inliers`` inliers, but at least a third of
         ``min_inliers``) solved again with up to ``ransac_retry_iters`` RANSAC iterations: its inlier
         ratio is low, and the first cap stops RANSAC short of its confidence (a consensus smaller
@@ -494,6 +524,8 @@ class RgbdBackend(Backend):
         if not (self.ransac_retry_iters > self.ransac_iters and self.min_inliers // 3 <= n < self.keyframe_inliers):
             return match, n
         retry, n_retry = self._match(src, dst, K, self.ransac_retry_iters)
+        if retry is not None and not accept(retry):  # accept(match) -> bool
+            return match, n
         return (retry, n_retry) if n_retry > n else (match, n)
 
     def _match(self, src, dst, K, ransac_iters: int):
