@@ -425,3 +425,15 @@ def test_a_bundle_adjustment_that_moves_a_pose_too_far_is_rejected(chunk_frames,
     moved_m = float(p.info["bundle"]["rejected"].split("moved a pose by ")[1].split(" m")[0])
     assert moved_m > 0.45
     np.testing.assert_allclose(p.T_chunk_cam, tracked.T_chunk_cam, atol=1e-9)
+
+
+def test_a_registration_implying_impossible_motion_is_refused(chunk_frames, seq):
+    """The synthetic path moves at most 0.45 m/s and 35 deg/s: within the default limits nothing is
+    refused; below the path's own speed every registration is refused and the chunk cannot be
+    tracked (the limit is what decides, not the inliers)."""
+    p = RgbdBackend(R_cam_imu=seq.R_cam_imu, **GLOBAL_SHUTTER).predict(chunk_frames[:8], 0)
+    assert p.info["refused_jumps"] == 0 and p.num_frames == 8
+    speeds = np.linalg.norm(np.diff([f.T_world_cam_gt[:3, 3] for f in chunk_frames[:8]], axis=0), axis=1) * CONFIG.fps
+    assert speeds.min() > 0.02
+    with pytest.raises(BackendError, match="tracking lost"):
+        RgbdBackend(R_cam_imu=seq.R_cam_imu, max_speed_m_s=0.01, **GLOBAL_SHUTTER).predict(chunk_frames[:8], 0)

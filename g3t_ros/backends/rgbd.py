@@ -58,7 +58,8 @@ that do not overlap give "loop halves do not overlap").
 ``features_cached`` (how many input frames' features came from the feature cache),
 ``gravity_weight`` (accelerometer weight in [0, 1]), plus ``gravity`` ("accelerometer" or
 "none"), ``refused_jumps`` (registrations refused for implying faster motion than
-``max_speed_m_s`` / ``max_rate_deg_s``), ``loop_split`` (loop chunks) and ``timing_s`` (wall seconds per stage: "features",
+``max_speed_m_s`` / ``max_rate_deg_s``), ``loop_split`` (loop chunks) and ``timing_s`` (wall
+seconds per stage: "features",
 "tracking" (PnP and dense alignment), "gravity" (the rolling-shutter re-solve and the gravity
 fusion), "pointmaps"; the features of later frames are extracted while earlier frames are
 tracked, so "tracking" counts only the time after the last frame's features were ready).

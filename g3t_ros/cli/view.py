@@ -11,7 +11,6 @@ import argparse
 import os
 import pathlib
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -140,11 +139,7 @@ class LiveViewer:
         self.url = found.group(1)
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        from g3t_ros.ros.runtime import interrupt_and_wait
+
+        interrupt_and_wait(self.proc, timeout_s)
         self._log.close()

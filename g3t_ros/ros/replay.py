@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import signal
 import subprocess
 import sys
 import threading
@@ -67,15 +66,11 @@ class NodeProcess:
             raise ReplayError(f"{self.name} exited with {self.proc.returncode}: " + " | ".join(tail))
 
     def stop(self, timeout_s: float = 15.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        from g3t_ros.ros.runtime import interrupt_and_wait
+
+        code = interrupt_and_wait(self.proc, timeout_s)
         self._log.close()
-        return self.proc.returncode
+        return code
 
 
 def process_cpu_seconds(pid: int) -> float | None:

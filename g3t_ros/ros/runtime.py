@@ -204,3 +204,19 @@ def steady_clock():
     """A wall (steady) clock for the nodes' housekeeping timers, which must keep running when a
     replay with ``use_sim_time`` stops publishing /clock."""
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def interrupt_and_wait(proc, timeout_s: float) -> int:
+    """Stop a child process as Ctrl-C does (SIGINT), killing it if it is still there after
+    ``timeout_s``; its exit code."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
