@@ -32,14 +32,13 @@ turns at up to ~100 deg/s; every registration is re-solved with each observation
 frame's mid-exposure instant by the odometry's angular velocity (``rolling_shutter_s``).
 
 Bundle adjustment (``bundle_adjust``, on where dense alignment is off): landmarks from the
-tracking's PnP inliers and from descriptor matches of each frame to the ``bundle_window`` input
-frames before it (made on the worker threads during the tracking, kept where the tracked poses
-confirm them), keypoints moved to mid-exposure; the chunk's poses are adjusted with GTSAM
-(``bundle``).  On TUM freiburg1_rpy (every 2nd frame of the every-3rd folder, as the 0.15 s
-keyframes take it, 25/7 chunks, each aligned to ground truth by a rigid fit) it brings the
-per-chunk error from 0.020 to 0.016 m RMSE (test/test_rgbd_tum.py, every frame of the second
-half, first-frame aligned: median 0.0175 -> 0.0131 m), for 0.17-0.20 s of a chunk's 0.68-0.73 s
-(``g3t bench backend --sequence``, 2 cores).
+tracking's PnP inliers and from matches of each frame to the ``bundle_window`` (6) input frames
+before it, guided by the tracked poses (``rgbd_vo.guided_matches``, on the worker threads),
+keypoints moved to mid-exposure; the chunk's poses are adjusted with GTSAM (``bundle``).  On TUM
+freiburg1_rpy (``g3t map`` defaults, starts 0-5) the 6-frame window took the mean APE_t from
+0.021 to 0.018 m against the 1-frame window's brute-force matches, for 0.31 s of a chunk's
+0.69-0.73 s (``g3t bench backend --sequence``, 2 cores; the brute-force matching it replaced
+cost the tracking about as much).
 
 Measured on TUM freiburg1_rpy (every 3rd frame; calibrated on the first half, second half in
 25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.17 / median 1.07 deg;
