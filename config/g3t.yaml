@@ -58,6 +58,11 @@
       keyframe_inliers: 100
       # Fewest inliers of the bridge between a loop chunk's halves (at least min_inliers).
       loop_min_inliers: 60
+      # A registration implying faster motion (m/s) from the last tracked frame is refused (a wrong one
+      # with many inliers, e.g. onto a repeated texture, jumps); the frame then tries its other parents.
+      max_speed_m_s: 1.0
+      # ... or turning faster than this (deg/s).
+      max_rate_deg_s: 400.0
       # Untrackable frames in a row left out of a chunk before it is cut.
       max_skipped_frames: 2
       # OpenCV lens distortion [k1, k2, p1, p2, k3] (4, 5 or 8 numbers) of frames that carry none; all
