@@ -6,6 +6,10 @@ The full 2,000-keyframe soak is a benchmark (``g3t bench soak``); here a 300-key
 """
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -58,9 +62,13 @@ def test_archive_without_budget_keeps_everything_and_recent_overflow_stops_thinn
 
 @pytest.mark.slow
 def test_short_soak_memory_and_queues_stay_bounded():
-    from g3t_ros.bench.soak import soak
-
-    figures = soak(300, [100, 200, 300], width=160, height=120, archive_max_mb=4.0, align_store_max_mb=2.0)
+    # A fresh process, as `g3t bench soak` runs: its memory is the pipeline's and mapper's alone,
+    # not whatever the suite's earlier tests (and pytest's log capture) left on the heap.
+    run = subprocess.run([sys.executable, "-m", "g3t_ros.cli", "bench", "soak", "--json", "--keyframes", "300",
+                          "--checkpoints", "100", "200", "300", "--archive-max-mb", "4", "--align-store-max-mb", "2"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    figures = json.loads(run.stdout)
     assert figures["keyframes"] == 300 and figures["chunks"] >= 10
     assert figures["chunks_rejected"] <= 0.2 * figures["chunks"]
     first, last = figures["samples"]["100"], figures["samples"]["300"]
