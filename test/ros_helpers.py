@@ -85,6 +85,25 @@ def start_node(node: str, env: dict, log_path: pathlib.Path, params: dict | None
     return subprocess.Popen(node_command(node, params, remaps), env=env, stdout=log, stderr=subprocess.STDOUT)
 
 
+def start_process(cmd: list[str], env: dict, log_path: pathlib.Path) -> subprocess.Popen:
+    """Start ``cmd`` (a ``g3t`` command or a node) with its output unbuffered into ``log_path``."""
+    return subprocess.Popen(cmd, env=dict(env, PYTHONUNBUFFERED="1"), stdout=open(log_path, "w"),
+                            stderr=subprocess.STDOUT)
+
+
+def trigger(node, service: str, procs) -> str:
+    """Call the std_srvs/Trigger ``service`` (waiting up to 60 s for it, 180 s for the answer);
+    assert that it succeeded and return its message."""
+    from std_srvs.srv import Trigger
+
+    client = node.create_client(Trigger, service)
+    spin_until(node, client.service_is_ready, 60, f"{service} to appear", procs)
+    future = client.call_async(Trigger.Request())
+    spin_until(node, future.done, 180, f"{service} to answer", procs)
+    assert future.result().success, future.result().message
+    return future.result().message
+
+
 def stop_node(proc: subprocess.Popen, timeout: float = 10.0) -> int:
     """SIGINT, then wait; returns the exit code (kills and fails loudly if it hangs)."""
     if proc.poll() is None:

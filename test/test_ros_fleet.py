@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import subprocess
 import sys
 
 import pytest
@@ -43,22 +42,6 @@ def sequences(tmp_path_factory) -> dict[str, pathlib.Path]:
                                                            height=240, **STARTS[robot])).bag for robot in ROBOTS}
 
 
-def _start(cmd: list[str], env: dict, log: pathlib.Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=dict(env, PYTHONUNBUFFERED="1"), stdout=open(log, "w"), stderr=subprocess.STDOUT)
-
-
-def _trigger(node, service: str, procs) -> str:
-    import ros_helpers as rh
-    from std_srvs.srv import Trigger
-
-    client = node.create_client(Trigger, service)
-    rh.spin_until(node, client.service_is_ready, 60, f"{service} to appear", procs)
-    future = client.call_async(Trigger.Request())
-    rh.spin_until(node, future.done, 180, f"{service} to answer", procs)
-    assert future.result().success, future.result().message
-    return future.result().message
-
-
 def test_two_robots_over_dds_merge_into_one_map(sequences, ros_env, tmp_path):
     import rclpy
     import ros_helpers as rh
@@ -72,10 +55,10 @@ def test_two_robots_over_dds_merge_into_one_map(sequences, ros_env, tmp_path):
     from g3t_ros.ros.runtime import reliable_qos
 
     save = tmp_path / "merged"
-    procs = [_start([str(BIN / "mapper_node"), "--ros-args", "--params-file", str(CONFIG), "-p",
+    procs = [rh.start_process([str(BIN / "mapper_node"), "--ros-args", "--params-file", str(CONFIG), "-p",
                      "robots:=[robot1, robot2]", "-p", f"save_dir:={save}"], ros_env, tmp_path / "mapper.log")]
     for robot in ROBOTS:
-        procs.append(_start([str(BIN / "inference_node"), "--ros-args", "--params-file", str(CONFIG), "-r",
+        procs.append(rh.start_process([str(BIN / "inference_node"), "--ros-args", "--params-file", str(CONFIG), "-r",
                              f"__ns:=/{robot}", "-p", f"frame_prefix:={robot}/"], ros_env,
                             tmp_path / f"{robot}_inference.log"))
     rclpy.init()
@@ -86,14 +69,14 @@ def test_two_robots_over_dds_merge_into_one_map(sequences, ros_env, tmp_path):
     node.create_subscription(Path, "/g3t/robots/robot2/path", paths.append, reliable_qos(1, latched=True))
     node.create_subscription(String, "/g3t/mapper/status", lambda m: statuses.append(json.loads(m.data)), 50)
     try:
-        players = [_start([str(BIN / "g3t"), "play", str(sequences[robot]), "--rate", "0.5", "--wait-for",
+        players = [rh.start_process([str(BIN / "g3t"), "play", str(sequences[robot]), "--rate", "0.5", "--wait-for",
                            "/camera/rgb/image_color", "/camera/depth/image", "/imu", "--ros-args", "-r",
                            f"__ns:=/{robot}"], ros_env, tmp_path / f"{robot}_play.log") for robot in ROBOTS]
         for player, robot in zip(players, ROBOTS):
             assert player.wait(timeout=300) == 0, (tmp_path / f"{robot}_play.log").read_text()[-2000:]
         for robot in ROBOTS:
-            _trigger(node, f"/{robot}/inference_node/flush", procs)
-        saved = _trigger(node, "/mapper_node/save_map", procs)
+            rh.trigger(node, f"/{robot}/inference_node/flush", procs)
+        saved = rh.trigger(node, "/mapper_node/save_map", procs)
         rh.spin_until(node, lambda: bool(transforms) and bool(statuses) and statuses[-1]["robots"]["robot2"]["merged"],
                       30, "robot2's transform", procs)
     finally:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import subprocess
 import sys
 
 import numpy as np
@@ -38,22 +37,6 @@ def sequences(tmp_path_factory) -> dict[str, pathlib.Path]:
     root = tmp_path_factory.mktemp("robots")
     return {robot: write_dataset(root / robot, SynthConfig(frames=FRAMES, seed=seed, width=320, height=240)).bag
             for robot, seed in zip(ROBOTS, (3, 4))}
-
-
-def _start(cmd: list[str], env: dict, log: pathlib.Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=dict(env, PYTHONUNBUFFERED="1"), stdout=open(log, "w"), stderr=subprocess.STDOUT)
-
-
-def _trigger(node, service: str, procs) -> str:
-    import ros_helpers as rh
-    from std_srvs.srv import Trigger
-
-    client = node.create_client(Trigger, service)
-    rh.spin_until(node, client.service_is_ready, 60, f"{service} to appear", procs)
-    future = client.call_async(Trigger.Request())
-    rh.spin_until(node, future.done, 180, f"{service} to answer", procs)
-    assert future.result().success, future.result().message
-    return future.result().message
 
 
 def _latched_map(node, topic: str, procs):
@@ -80,23 +63,24 @@ def test_two_namespaced_pipelines_map_each_robot_alone(sequences, ros_env, tmp_p
     for robot in ROBOTS:
         ros_args = ["--ros-args", "--params-file", str(CONFIG), "-r", f"__ns:=/{robot}",
                     "-p", f"frame_prefix:={robot}/"]
-        procs.append(_start([str(BIN / "mapper_node"), *ros_args, "-p", f"save_dir:={tmp_path / robot}"], ros_env,
-                            tmp_path / f"{robot}_mapper.log"))
-        procs.append(_start([str(BIN / "inference_node"), *ros_args], ros_env, tmp_path / f"{robot}_inference.log"))
+        procs.append(rh.start_process([str(BIN / "mapper_node"), *ros_args, "-p", f"save_dir:={tmp_path / robot}"],
+                                      ros_env, tmp_path / f"{robot}_mapper.log"))
+        procs.append(rh.start_process([str(BIN / "inference_node"), *ros_args], ros_env,
+                                      tmp_path / f"{robot}_inference.log"))
     rclpy.init()
     node = rclpy.create_node("two_robots_test")
     try:
-        players = [_start([str(BIN / "g3t"), "play", str(sequences[robot]), "--rate", "0.5", "--wait-for",
+        players = [rh.start_process([str(BIN / "g3t"), "play", str(sequences[robot]), "--rate", "0.5", "--wait-for",
                            "/camera/rgb/image_color", "/camera/depth/image", "/imu", "--ros-args", "-r",
                            f"__ns:=/{robot}"], ros_env, tmp_path / f"{robot}_play.log") for robot in ROBOTS]
         for player in players:
             assert player.wait(timeout=240) == 0, (tmp_path / "robot1_play.log").read_text()[-2000:]
-        status = {robot: json.loads(_trigger(node, f"/{robot}/inference_node/flush", procs)) for robot in ROBOTS}
+        status = {robot: json.loads(rh.trigger(node, f"/{robot}/inference_node/flush", procs)) for robot in ROBOTS}
         for robot in ROBOTS:
             assert status[robot]["images_received"] >= 0.99 * FRAMES, status[robot]
-            _trigger(node, f"/{robot}/mapper_node/save_map", procs)
+            rh.trigger(node, f"/{robot}/mapper_node/save_map", procs)
         maps = {robot: _latched_map(node, f"/{robot}/g3t/map", procs) for robot in ROBOTS}
-        _trigger(node, "/robot2/mapper_node/reset", procs)
+        rh.trigger(node, "/robot2/mapper_node/reset", procs)
         after = {robot: _latched_map(node, f"/{robot}/g3t/map", procs) for robot in ROBOTS}
     finally:
         node.destroy_node()

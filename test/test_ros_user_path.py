@@ -40,10 +40,6 @@ def synth_30hz(tmp_path_factory) -> pathlib.Path:
     return out
 
 
-def _start(cmd: list[str], env: dict, log: pathlib.Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, env=dict(env, PYTHONUNBUFFERED="1"), stdout=open(log, "w"), stderr=subprocess.STDOUT)
-
-
 def _call(node, executor, service: str, timeout_s: float) -> str:
     from std_srvs.srv import Trigger
 
@@ -78,6 +74,7 @@ def _latched_map(node, executor, timeout_s: float = 20.0):
 @pytest.mark.parametrize("qos", ["sensor_data", "reliable"])
 def test_nodes_and_player_as_processes_map_a_real_time_stream(synth_30hz, ros_env, tmp_path, qos):
     import rclpy
+    import ros_helpers as rh
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
 
@@ -88,9 +85,10 @@ def test_nodes_and_player_as_processes_map_a_real_time_stream(synth_30hz, ros_en
                                                          "FASTRTPS_DEFAULT_PROFILES_FILE")}
     params = ["--ros-args", "--params-file", str(REPO / "config" / "g3t.yaml")]
     save_dir = tmp_path / "saved"
-    nodes = [_start([str(BIN / "mapper_node"), *params, "-p", f"save_dir:={save_dir}"], env, tmp_path / "mapper.log"),
-             _start([str(BIN / "inference_node"), *params, "-p", "intrinsics:=[517.3, 516.5, 318.6, 255.3]"], env,
-                    tmp_path / "inference.log")]
+    nodes = [rh.start_process([str(BIN / "mapper_node"), *params, "-p", f"save_dir:={save_dir}"], env,
+                              tmp_path / "mapper.log"),
+             rh.start_process([str(BIN / "inference_node"), *params, "-p", "intrinsics:=[517.3, 516.5, 318.6, 255.3]"],
+                              env, tmp_path / "inference.log")]
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=int(env["ROS_DOMAIN_ID"]))
     node = rclpy.create_node("user_path_test", context=context)

@@ -1,7 +1,12 @@
-"""``g3t view`` on bad input: one line and exit code 2, nothing served; the live node's names."""
+"""``g3t view`` on bad input: one line and exit code 2, nothing served; how it stops; the live node's names."""
 from __future__ import annotations
 
+import re
+import signal
 import socket
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -45,6 +50,29 @@ def test_a_port_in_use_and_contradicting_flags(tmp_path, capsys):
     one_error_line(capsys)
     assert main(["view", str(tmp_path), "--ros-args", "-r", "__ns:=/a"]) == 2
     assert "--ros-args needs --live" in one_error_line(capsys)
+
+
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_the_viewer_stops_on_ctrl_c_and_sigterm_even_as_a_background_job(tmp_path, stop):
+    """A shell starts a background job with SIGINT ignored; the viewer still stops on it, cleanly."""
+    from g3t_ros.io.ply import write_ply
+
+    write_ply(tmp_path / "map.ply", np.zeros((3, 3), np.float32), np.zeros((3, 3), np.uint8))
+    log = tmp_path / "view.log"
+    proc = subprocess.Popen([sys.executable, "-m", "g3t_ros.cli", "view", str(tmp_path), "--port", "0"],
+                            stdout=open(log, "w"), stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        deadline = time.monotonic() + 60
+        while not re.search(r"at http://\S+ \(Ctrl-C to stop\)", log.read_text()):
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        proc.send_signal(stop)
+        assert proc.wait(timeout=20) == 0, log.read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 @pytest.mark.ros

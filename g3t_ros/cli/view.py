@@ -2,7 +2,8 @@
 
 Offline it shows a run folder (map, cameras, gravity frames, the aligned ground truth, the
 occupancy grid); live it shows the mapper's ``g3t/map``, ``g3t/path`` and ``g3t/pose`` as they
-come.  It prints the page's URL and serves until Ctrl-C.  Bad input (no run folder, no map.ply,
+come.  It prints the page's URL and serves until Ctrl-C or SIGTERM (also when started as a
+background job, which inherits SIGINT ignored).  Bad input (no run folder, no map.ply,
 a port in use) is one ``error:`` line and exit code 2.
 """
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import os
 import pathlib
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -80,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
             return _spin_live(scene, args.ros_args, lambda: print(f"g3t view: live at {page} (Ctrl-C to stop)",
                                                                    flush=True))
         _show(scene, content)
+        for stop in (signal.SIGINT, signal.SIGTERM):  # (live: the node's runtime handles both)
+            signal.signal(stop, signal.default_int_handler)
         print(f"g3t view: {args.run_dir} at {page} (Ctrl-C to stop)", flush=True)
         while True:
             time.sleep(1.0)
