@@ -11,7 +11,6 @@ from __future__ import annotations
 import pathlib
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -78,10 +77,10 @@ class Viewer:
         raise AssertionError(f"g3t view: no {pattern!r} within {timeout_s} s:\n{self.log.read_text()}")
 
     def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            self.proc.wait(timeout=20)
-        return self.proc.returncode
+        """Ctrl-C; the exit code (-9: killed after 20 s without exiting)."""
+        from g3t_ros.ros.runtime import interrupt_and_wait
+
+        return interrupt_and_wait(self.proc, 20)
 
 
 def write_room_run(run: pathlib.Path) -> None:
