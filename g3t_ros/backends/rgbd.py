@@ -487,7 +487,7 @@ class RgbdBackend(Backend):
                                    depth_noise_per_m=self.bundle_depth_noise_per_m,
                                    iterations=self.bundle_iterations)
         except RuntimeError as error:
-            log.warning("bundle adjustment failed, keeping the tracked poses: %s", str(error))
+            log.warning("bundle adjustment failed, keeping the tracked poses: %s", error)
             return T_c0_cam, {"failed": str(error)}
         summary = {"landmarks": result.landmarks, "observations": result.observations, "held": result.held,
                    "iterations": result.iterations, "cost_before": round(result.error_before, 2),

@@ -163,7 +163,7 @@ class InferencePipeline:
         try:  # per-frame work now, while the chunk is still filling; it may extract the ORB features
             self.backend.prepare(frame)
         except Exception as err:  # noqa: BLE001 - predict reports (or survives) the same frame
-            log.warning("backend.prepare failed on frame %d ns: %s: %s", frame.stamp_ns, type(err).__name__, str(err))
+            log.warning("backend.prepare failed on frame %d ns: %s: %s", frame.stamp_ns, type(err).__name__, err)
         chunk = self._chunker.push(self._register(frame))
         return self._run_sequential(chunk) if chunk else []
 
@@ -274,7 +274,7 @@ class InferencePipeline:
         except (BackendError, ChunkValidationError) as err:
             self.counters["loop_failures" if kind == "loop" else "backend_failures"] += 1
             log.warning("%s chunk of %d frames (%d..%d ns) skipped: %s", kind, len(frames),
-                        frames[0].stamp_ns, frames[-1].stamp_ns, str(err))
+                        frames[0].stamp_ns, frames[-1].stamp_ns, err)
             return None
         self.last_chunk_seconds = time.perf_counter() - started
         self.max_chunk_seconds = max(self.max_chunk_seconds, self.last_chunk_seconds)

@@ -184,7 +184,7 @@ class BagSource:
             return decode_image(msg.encoding, msg.height, msg.width, msg.step, msg.data, bool(msg.is_bigendian))
         except ImageDecodeError as err:
             self.stats.skipped_images += 1
-            log.warning("%s: skipped image at %d ns (%s)", self.path, _stamp_ns(msg.header), str(err))
+            log.warning("%s: skipped image at %d ns (%s)", self.path, _stamp_ns(msg.header), err)
             return None
 
     def _groundtruth(self, msg) -> list[tuple[int, np.ndarray]]:
@@ -209,7 +209,7 @@ class BagSource:
             return K, opencv_distortion(msg.d if hasattr(msg, "d") else msg.D, getattr(msg, "distortion_model", ""))
         except ValueError as err:
             if self._K_info is None:
-                log.warning("%s: camera_info %s: the images are used without undistortion", self.path, str(err))
+                log.warning("%s: camera_info %s: the images are used without undistortion", self.path, err)
             return K, None
 
     def _emit(self, ready, depth_buf, imu_buf, tf_buf) -> Iterator[Frame]:

@@ -54,7 +54,7 @@ def convert_tum_folder(folder: str | pathlib.Path, out: str | pathlib.Path, fmt:
                     image = read_rgb_png(tum.path / value) if kind == "rgb" else read_depth_png(tum.path / value)
                 except TumFormatError as err:
                     skipped += 1
-                    log.warning("skipped %s image (%s)", kind, str(err))
+                    log.warning("skipped %s image (%s)", kind, err)
                     continue
                 (writer.write_rgb if kind == "rgb" else writer.write_depth)(stamp, image)
                 writer.write_camera_info(stamp, tum.K, image.shape[1], image.shape[0], depth=kind == "depth",

@@ -83,7 +83,7 @@ def _folder_frames(files: list[pathlib.Path], stamps: np.ndarray) -> Iterator[Fr
         try:
             rgb = read_rgb(path)
         except MediaError as err:
-            log.warning("skipped image (%s)", str(err))
+            log.warning("skipped image (%s)", err)
             continue
         yield Frame(stamp_ns=int(stamp), rgb=rgb)
 

@@ -69,7 +69,7 @@ def read_tum_trajectory(path: str | pathlib.Path) -> Trajectory:
             poses.append(values)
         except ValueError as err:
             skipped += 1
-            log.warning("%s:%d: skipped malformed line (%s)", path, lineno, str(err))
+            log.warning("%s:%d: skipped malformed line (%s)", path, lineno, err)
     if skipped:
         log.warning("%s: skipped %d malformed line(s)", path, skipped)
     if not stamps:

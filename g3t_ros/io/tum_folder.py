@@ -45,7 +45,7 @@ def _read_table(path: pathlib.Path, n_values: int, parse) -> tuple[list[int], li
         except ValueError as err:
             skipped += 1
             if skipped <= _WARN_LINES:
-                log.warning("%s:%d: skipped malformed line (%s)", path, lineno, str(err))
+                log.warning("%s:%d: skipped malformed line (%s)", path, lineno, err)
             continue
         stamps.append(stamp)
         rows.append(row)
@@ -164,7 +164,7 @@ class TumFolder:
                     raise TumFormatError(f"depth {depth.shape} and colour {rgb.shape[:2]} sizes differ at {stamp} ns")
             except TumFormatError as err:
                 self.skipped_frames += 1
-                log.warning("%s: skipped frame (%s)", self.path, str(err))
+                log.warning("%s: skipped frame (%s)", self.path, err)
                 continue
             mean, samples = accel_window(self.accel_stamps_ns, self.accel, int(stamp), half_window_ns)
             yield Frame(

@@ -115,7 +115,7 @@ class DurableState:
                 break
             except (MapperStateError, *_UNREADABLE) as err:
                 self.stats["snapshots_unreadable"] += 1
-                log.warning("snapshot %s not usable (%s); trying an older one", snap, str(err))
+                log.warning("snapshot %s not usable (%s); trying an older one", snap, err)
         else:
             seen = set()
         if seq and mapper.config != config:
@@ -127,7 +127,7 @@ class DurableState:
                 pred = load_chunk(path)
             except MapperStateError as err:
                 self.stats["journal_unreadable"] += 1
-                log.warning("%s; skipped (the chunk is taken again if it is delivered again)", str(err))
+                log.warning("%s; skipped (the chunk is taken again if it is delivered again)", err)
                 path.unlink()
                 continue
             mapper.add_chunk(pred)

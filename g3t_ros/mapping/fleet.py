@@ -284,7 +284,7 @@ class Fleet:
             self._frames, self._roots = solve_frames(self.robots, edges, fix_scale, self._noise)
         except (RuntimeError, ValueError) as err:  # GTSAM / numpy trouble: keep the last solution
             self.counts["robot_graph_failures"] += 1
-            log.error("robot graph not solved: %s", str(err))
+            log.error("robot graph not solved: %s", err)
             return
         self.counts["robot_graph_solves"] += 1
         self.version += 1

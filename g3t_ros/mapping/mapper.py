@@ -149,7 +149,7 @@ class Mapper:
         except ValueError as err:
             self._counts["invalid"] += 1
             report.rejected.append((-1, f"invalid chunk: {err}"))
-            log.warning("chunk %d rejected: %s", chunk_id, str(err))
+            log.warning("chunk %d rejected: %s", chunk_id, err)
             return report
         if chunk_id in self.store:
             self._counts["duplicates"] += 1
@@ -185,7 +185,7 @@ class Mapper:
                 self.graph, self.chunk_frame = None, None
             report.edges, report.new_segment, report.optimized = [], False, ""
             report.rejected.append((-1, str(err)))
-            log.error("chunk %d not mapped: %s", chunk_id, str(err))
+            log.error("chunk %d not mapped: %s", chunk_id, err)
             return report
         self.store.add(chunk)
         self._add_cloud(pred)
@@ -279,7 +279,7 @@ class Mapper:
                 self._counts["isam2_updates"] += 1
                 report.optimized = "isam2"
             except RuntimeError as err:  # iSAM2 numerical trouble: fall back to a batch solve
-                log.warning("iSAM2 update failed (%s); batch solve instead", str(err))
+                log.warning("iSAM2 update failed (%s); batch solve instead", err)
                 self._solve_batch()
                 report.optimized = "batch"
 
