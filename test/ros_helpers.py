@@ -170,6 +170,19 @@ def scene_chunks(n_frames: int = 10, size: int = 4, overlap: int = 1, h: int = 2
     return chunks, stamps, T_world_cam
 
 
+def chunk_publishers(node) -> dict:
+    """Latched reliable publishers of the three chunk topics the mapper takes, keyed points /
+    poses / info (as the inference node publishes them)."""
+    from nav_msgs.msg import Path
+    from sensor_msgs.msg import PointCloud2
+    from std_msgs.msg import String
+
+    from g3t_ros.ros.runtime import reliable_qos
+
+    return {key: node.create_publisher(typ, f"/g3t/chunk/{key}", reliable_qos(10, latched=True))
+            for key, typ in (("points", PointCloud2), ("poses", Path), ("info", String))}
+
+
 class FrameFeeder:
     """A test node publishing on the TUM topics and recording every /g3t output."""
 

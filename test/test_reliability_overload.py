@@ -171,9 +171,6 @@ def test_mapper_diagnostics_carry_its_health_figures(ros_env, tmp_path):
 
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Path
-    from sensor_msgs.msg import PointCloud2
-    from std_msgs.msg import String
 
     from g3t_ros.ros import convert
     from g3t_ros.ros.runtime import reliable_qos
@@ -196,9 +193,7 @@ def test_mapper_diagnostics_carry_its_health_figures(ros_env, tmp_path):
     rclpy.init()
     node = rclpy.create_node("chunk_feeder")
     try:
-        pubs = {"points": node.create_publisher(PointCloud2, "/g3t/chunk/points", reliable_qos(10, latched=True)),
-                "poses": node.create_publisher(Path, "/g3t/chunk/poses", reliable_qos(10, latched=True)),
-                "info": node.create_publisher(String, "/g3t/chunk/info", reliable_qos(10, latched=True))}
+        pubs = rh.chunk_publishers(node)
         diags = []
         node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, reliable_qos(10))
         rh.spin_until(node, lambda: all(p.get_subscription_count() for p in pubs.values()) and diags, 30,

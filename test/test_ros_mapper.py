@@ -63,9 +63,7 @@ def test_mapper_node_maps_latches_saves_and_resets(ros_env, tmp_path):
     rclpy.init()
     node = rclpy.create_node("chunk_feeder")
     try:
-        pubs = {"points": node.create_publisher(PointCloud2, "/g3t/chunk/points", reliable_qos(10, latched=True)),
-                "poses": node.create_publisher(Path, "/g3t/chunk/poses", reliable_qos(10, latched=True)),
-                "info": node.create_publisher(String, "/g3t/chunk/info", reliable_qos(10, latched=True))}
+        pubs = rh.chunk_publishers(node)
         status = []
         node.create_subscription(String, "/g3t/mapper/status", status.append, reliable_qos(10))
         rh.spin_until(node, lambda: all(p.get_subscription_count() for p in pubs.values()) and status, 30,
@@ -141,11 +139,9 @@ def test_mapper_node_publishes_the_grid_and_takes_live_grid_parameters(ros_env, 
     between them and it free (floor given at -0.5 m).  A live grid_resolution is applied at once
     (a new grid at 0.1 m); a band whose bottom would be above its top is refused with the reason."""
     import rclpy
-    from nav_msgs.msg import OccupancyGrid, Path
+    from nav_msgs.msg import OccupancyGrid
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import PointCloud2
-    from std_msgs.msg import String
 
     from g3t_ros.ros import convert
     from g3t_ros.ros.runtime import reliable_qos
@@ -156,9 +152,7 @@ def test_mapper_node_publishes_the_grid_and_takes_live_grid_parameters(ros_env, 
     rclpy.init()
     node = rclpy.create_node("grid_listener")
     try:
-        pubs = {"points": node.create_publisher(PointCloud2, "/g3t/chunk/points", reliable_qos(10, latched=True)),
-                "poses": node.create_publisher(Path, "/g3t/chunk/poses", reliable_qos(10, latched=True)),
-                "info": node.create_publisher(String, "/g3t/chunk/info", reliable_qos(10, latched=True))}
+        pubs = rh.chunk_publishers(node)
         grids = []
         node.create_subscription(OccupancyGrid, "/g3t/grid", grids.append, reliable_qos(1, latched=True))
         rh.spin_until(node, lambda: all(p.get_subscription_count() for p in pubs.values()), 30, "mapper_node", [proc])
