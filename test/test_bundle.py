@@ -157,13 +157,14 @@ def test_features_at_mid_exposure_agree_with_the_rolling_shutter_resolve():
     T_true, points = _scene(rng, n_frames=2)
     src, dst = _features(T_true, points, rng)
     omega_src, omega_dst = np.array([0.2, 1.0, 1.5]), np.array([0.3, 0.8, 1.7])
-    match, _ = match_pair(*_with_descriptors_all([src, dst], rng), K, min_inliers=30, ransac_px=3.0,
-                          ransac_iters=100)
-    resolved = correct_rolling_shutter(match, K, omega_src, omega_dst, 0.03, 480)
+    src, dst = _with_descriptors_all([src, dst], rng)
+    match, _ = match_pair(src, dst, K, min_inliers=30, ransac_px=3.0, ransac_iters=100)
+    resolved = correct_rolling_shutter(match, src, dst, K, omega_src, omega_dst, 0.03, 480, min_inliers=30,
+                                       ransac_px=3.0, ransac_iters=100)
     src_mid = features_at_mid_exposure(src, K, omega_src, 0.03, 480)
     dst_mid = features_at_mid_exposure(dst, K, omega_dst, 0.03, 480)
-    np.testing.assert_allclose(src_mid.xyz[match.src_idx], resolved.X_src, atol=1e-5)
-    np.testing.assert_allclose(dst_mid.uv[match.dst_idx], resolved.uv_dst, atol=1e-3)
+    np.testing.assert_allclose(src_mid.xyz[resolved.src_idx], resolved.X_src, atol=1e-5)
+    np.testing.assert_allclose(dst_mid.uv[resolved.dst_idx], resolved.uv_dst, atol=1e-3)
     assert np.array_equal(dst_mid.has_depth, dst.has_depth)
 
 

@@ -2,6 +2,8 @@
 undistortion, dense alignment, rolling-shutter correction."""
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -10,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from g3t_ros.backends import dense_align
 from g3t_ros.backends.base import BackendError
 from g3t_ros.backends.gravity_filter import STANDARD_GRAVITY, accel_of_frame, acceleration_from_positions, fuse_up
-from g3t_ros.backends.rgbd_vo import PairMatch, angular_velocity, correct_rolling_shutter
+from g3t_ros.backends.rgbd_vo import FrameFeatures, PairMatch, angular_velocity, correct_rolling_shutter
 from g3t_ros.backends.undistort import undistort_rgbd
 from g3t_ros.backends.unproject import depth_confidence, depth_to_colour_size, kinect_sigma, unproject
 from g3t_ros.features import mutual_nearest
@@ -244,6 +246,54 @@ def test_rolling_shutter_correction_recovers_exact_pose():
     T_gs[:3, :3], T_gs[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
     assert rotation_error_deg(T_gs[:3, :3], R_true) > 0.2
     match = PairMatch(T_gs, X_src_obs, uv, 300, np.arange(300), np.arange(300))
-    T = correct_rolling_shutter(match, K, omega_src, omega_dst, 0.03, 480).T_dst_src
+    src, dst = _pair_features(X_src_obs, uv)
+    resolved = correct_rolling_shutter(match, src, dst, K, omega_src, omega_dst, 0.03, 480, **_PNP)
+    T = resolved.T_dst_src
     assert rotation_error_deg(T[:3, :3], R_true) < 1e-3
     np.testing.assert_allclose(T[:3, 3], t_true, atol=1e-5)
+    assert resolved.n_inliers == 300
+
+
+_PNP = {"min_inliers": 30, "ransac_px": 3.0, "ransac_iters": 100}
+
+
+def _pair_features(X_src: np.ndarray, uv_dst: np.ndarray) -> tuple[FrameFeatures, FrameFeatures]:
+    """src features with points ``X_src`` and dst features at ``uv_dst``, keypoint i of one
+    matching keypoint i of the other."""
+    n = len(X_src)
+    desc = np.zeros((n, 32), np.uint8)
+    src = FrameFeatures(_project(X_src), desc, X_src.astype(np.float32), np.ones(n, dtype=bool))
+    dst = FrameFeatures(uv_dst.astype(np.float32), desc, np.zeros((n, 3), np.float32), np.zeros(n, dtype=bool))
+    return src, dst
+
+
+def _project(X: np.ndarray) -> np.ndarray:
+    return np.column_stack([K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2], K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]])
+
+
+def test_the_rolling_shutter_solve_finds_the_consensus_a_wrong_first_pose_missed():
+    """A first registration that settled on a wrong consensus (60 matches that agree on a pose
+    10 cm and 5 deg off: what a global-shutter RANSAC can settle on in a fast turn) is solved
+    afresh from all the pair's matches (240 right, 60 wrong); LM from its own inliers alone stays
+    in the wrong pose."""
+    rng = np.random.default_rng(7)
+    X_mid = np.column_stack([rng.uniform(-1, 1, 300), rng.uniform(-0.8, 0.8, 300), rng.uniform(1.5, 4.0, 300)])
+    R_true, t_true = Rotation.from_rotvec([0.02, 0.15, 0.3]).as_matrix(), np.array([0.05, 0.02, -0.03])
+    omega_src, omega_dst = np.array([0.2, 1.0, 1.5]), np.array([0.3, 0.8, 1.7])
+    T_wrong = np.eye(4)
+    T_wrong[:3, :3] = Rotation.from_rotvec([0.02, 0.15 + np.radians(5), 0.3]).as_matrix()
+    T_wrong[:3, 3] = t_true + [0.1, 0.0, 0.0]
+    X_src_obs = _rolling_shutter_view(X_mid, omega_src, 0.03, 480)
+    uv = _project(_rolling_shutter_view(X_mid @ R_true.T + t_true, omega_dst, 0.03, 480))
+    uv[:60] = _project(_rolling_shutter_view(X_mid[:60] @ T_wrong[:3, :3].T + T_wrong[:3, 3], omega_dst, 0.03, 480))
+    band = np.arange(60)
+    wrong = PairMatch(T_wrong, X_src_obs[band], uv[band], band.size, band, band,
+                      candidates=(np.arange(300), np.arange(300)))
+    src, dst = _pair_features(X_src_obs, uv)
+    resolved = correct_rolling_shutter(wrong, src, dst, K, omega_src, omega_dst, 0.03, 480, **_PNP)
+    assert rotation_error_deg(resolved.T_dst_src[:3, :3], R_true) < 1e-3
+    np.testing.assert_allclose(resolved.T_dst_src[:3, 3], t_true, atol=1e-4)
+    assert set(resolved.src_idx.tolist()) == set(range(60, 300))
+    alone = correct_rolling_shutter(dataclasses.replace(wrong, candidates=None), src, dst, K, omega_src, omega_dst,
+                                    0.03, 480, **_PNP)
+    assert np.linalg.norm(alone.T_dst_src[:3, 3] - t_true) > 0.05  # its own inliers cannot get it out

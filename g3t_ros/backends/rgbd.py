@@ -28,8 +28,12 @@ split at the largest gap between stamps; the first frame of the second run is re
 whichever frame of the first run gives most inliers (at least ``loop_min_inliers``).
 
 Rolling shutter: the Kinect colour camera reads its rows over ~30 ms while TUM freiburg1_rpy
-turns at up to ~100 deg/s; every registration is re-solved with each observation turned to its
-frame's mid-exposure instant by the odometry's angular velocity (``rolling_shutter_s``).
+turns at up to ~100 deg/s; every registration is solved again with each of the pair's descriptor
+matches turned to its frame's mid-exposure instant by the odometry's angular velocity
+(``rolling_shutter_s``), by LM from the first pose and by a fresh PnP-RANSAC, keeping the one with
+more inliers (``rgbd_vo.correct_rolling_shutter``: in a fast turn the first, global-shutter RANSAC
+fits one band of rows; on freiburg1_rpy the fresh consensus took the mean APE_t over starts from
+0.027 / 0.018 / 0.024 m to 0.023 / 0.016 / 0.023 m at keyframe intervals 0.1 / 0.15 / 0.3 s).
 
 Bundle adjustment (``bundle_adjust``, on where dense alignment is off): landmarks from the
 tracking's PnP inliers and from matches of each frame to the ``bundle_window`` (6) input frames
@@ -313,8 +317,9 @@ class RgbdBackend(Backend):
         if self.rolling_shutter_s > 0 and pairs:
             omega = angular_velocity(T_c0_cam[:, :3, :3], stamps_s, split)
             h = frames[0].size_hw[0]
-            pairs = [(p, _rolling_shutter_corrected(m, Ks[k], omega[p], omega[k], self.rolling_shutter_s, h))
-                     for k, (p, m) in enumerate(pairs, start=1)]
+            pairs = list(pool.map(lambda k: (pairs[k - 1][0], self._rolling_shutter_corrected(
+                pairs[k - 1][1], features[pairs[k - 1][0]], features[k], Ks[k], omega[pairs[k - 1][0]], omega[k], h,
+                self.loop_ransac_iters if k == split else self.ransac_iters)), range(1, n)))
             T_c0_cam = _chain(pairs, [m.T_dst_src for _, m in pairs])
         t_bundle = time.perf_counter()
         bundle_info = None
@@ -528,6 +533,21 @@ class RgbdBackend(Backend):
             return match, n
         return (retry, n_retry) if n_retry > n else (match, n)
 
+    def _rolling_shutter_corrected(self, match: PairMatch, src: FrameFeatures, dst: FrameFeatures, K: np.ndarray,
+                                   omega_src: np.ndarray, omega_dst: np.ndarray, height: int,
+                                   ransac_iters: int) -> PairMatch:
+        """``correct_rolling_shutter`` for a match whatever refined it: the correction that the
+        rolling-shutter solve makes to the PnP pose is applied to the match's (dense) pose."""
+        def corrected(m: PairMatch) -> PairMatch:
+            return correct_rolling_shutter(m, src, dst, K, omega_src, omega_dst, self.rolling_shutter_s, height,
+                                           min_inliers=self.min_inliers, ransac_px=self.ransac_px,
+                                           ransac_iters=ransac_iters)
+        if match.T_sparse is None:
+            return corrected(match)
+        sparse = corrected(dataclasses.replace(match, T_dst_src=match.T_sparse, T_sparse=None))
+        delta = sparse.T_dst_src @ np.linalg.inv(match.T_sparse)
+        return dataclasses.replace(sparse, T_dst_src=delta @ match.T_dst_src, T_sparse=sparse.T_dst_src)
+
     def _match(self, src, dst, K, ransac_iters: int):
         return match_pair(src, dst, K, min_inliers=self.min_inliers, ransac_px=self.ransac_px,
                           ransac_iters=ransac_iters)
@@ -555,18 +575,6 @@ class _FrameData:
 
     features: FrameFeatures
     dense: dense_align.DenseFrame | None
-
-
-def _rolling_shutter_corrected(match: PairMatch, K: np.ndarray, omega_src: np.ndarray, omega_dst: np.ndarray,
-                               readout_s: float, height: int) -> PairMatch:
-    """``correct_rolling_shutter`` for a match whatever refined it: the correction that the
-    rolling-shutter re-solve makes to the PnP pose is applied to the match's (dense) pose."""
-    if match.T_sparse is None:
-        return correct_rolling_shutter(match, K, omega_src, omega_dst, readout_s, height)
-    sparse = dataclasses.replace(match, T_dst_src=match.T_sparse, T_sparse=None)
-    corrected = correct_rolling_shutter(sparse, K, omega_src, omega_dst, readout_s, height)
-    delta = corrected.T_dst_src @ np.linalg.inv(match.T_sparse)
-    return dataclasses.replace(corrected, T_dst_src=delta @ match.T_dst_src, T_sparse=corrected.T_dst_src)
 
 
 class _FeatureCache:

@@ -4,7 +4,7 @@ A pair (src, dst) is registered 3-D-to-2-D: ORB keypoints (``g3t_ros.features``)
 with src's depth, matched (Hamming, mutual nearest neighbours) to ORB keypoints of dst;
 ``cv2.solvePnPRansac`` (AP3P) then ``cv2.solvePnPRefineLM`` on the inliers (re-selected once with
 the refined pose) gives ``T_dst_src`` (x_dst = R x_src + t, metres).  ``correct_rolling_shutter``
-re-solves a pair with every observation moved to its frame's mid-exposure instant
+solves a pair again with every match moved to its frame's mid-exposure instant
 (``to_mid_exposure``).  ``guided_matches`` matches two frames whose relative pose is known.
 """
 from __future__ import annotations
@@ -47,6 +47,7 @@ class PairMatch:
     src_idx: np.ndarray  # (n,) intp feature indices in src
     dst_idx: np.ndarray  # (n,) intp feature indices in dst
     T_sparse: np.ndarray | None = None  # the PnP pose, when T_dst_src was refined from it
+    candidates: tuple[np.ndarray, np.ndarray] | None = None  # (src, dst) indices of every descriptor match
 
 
 def lift_features(orb: OrbFeatures, depth: np.ndarray, K: np.ndarray) -> FrameFeatures:
@@ -73,25 +74,44 @@ def match_pair(src: FrameFeatures, dst: FrameFeatures, K: np.ndarray, *, min_inl
     src_idx, dst_idx = src_idx[qi], ti
     X = src.xyz[src_idx].astype(np.float64)
     uv = dst.uv[dst_idx].astype(np.float64)
+    T, inl = solve_pnp(X, uv, K, min_inliers=min_inliers, ransac_px=ransac_px, ransac_iters=ransac_iters)
+    if T is None:
+        return None, int(inl.size)
+    return PairMatch(T, X[inl], uv[inl], int(inl.size), src_idx[inl], dst_idx[inl],
+                     candidates=(src_idx, dst_idx)), int(inl.size)
+
+
+def solve_pnp(X: np.ndarray, uv: np.ndarray, K: np.ndarray, *, min_inliers: int, ransac_px: float,
+              ransac_iters: int) -> tuple[np.ndarray | None, np.ndarray]:
+    """(T_dst_src, inlier indices) of (n, 3) points ``X`` seen at (n, 2) pixels ``uv``:
+    ``cv2.solvePnPRansac`` (AP3P), ``cv2.solvePnPRefineLM`` on its inliers, the inliers
+    re-selected with the refined pose (RANSAC's minimal-set pose is rough) and refined again.
+    The pose is None when fewer than ``min_inliers`` inliers are left."""
     ok, rvec, tvec, inliers = cv2.solvePnPRansac(
         X, uv, K, None, iterationsCount=int(ransac_iters), reprojectionError=float(ransac_px),
         confidence=0.999, flags=cv2.SOLVEPNP_AP3P)
-    n = 0 if inliers is None else int(inliers.size)
-    if not ok or n < min_inliers:
-        return None, n
-    inl = inliers.ravel()
+    inl = np.zeros(0, np.intp) if inliers is None else inliers.ravel().astype(np.intp)
+    if not ok or inl.size < min_inliers:
+        return None, inl
     rvec, tvec = cv2.solvePnPRefineLM(X[inl], uv[inl], K, None, rvec, tvec)
-    # re-select the inliers with the refined pose (RANSAC's minimal-set pose is rough), refine again
-    proj = cv2.projectPoints(X, rvec, tvec, K, None)[0].reshape(-1, 2)
-    inl = np.flatnonzero(np.linalg.norm(proj - uv, axis=1) < ransac_px)
+    inl = _within(X, uv, K, rvec, tvec, ransac_px)
     if inl.size < min_inliers:
-        return None, int(inl.size)
+        return None, inl
     rvec, tvec = cv2.solvePnPRefineLM(X[inl], uv[inl], K, None, rvec, tvec)
-    X, uv, n = X[inl], uv[inl], int(inl.size)
+    return _pose(rvec, tvec), inl
+
+
+def _within(X: np.ndarray, uv: np.ndarray, K: np.ndarray, rvec, tvec, max_px: float) -> np.ndarray:
+    """Indices of the points that pose (rvec, tvec) projects within ``max_px`` of their pixels."""
+    proj = cv2.projectPoints(X, rvec, tvec, K, None)[0].reshape(-1, 2)
+    return np.flatnonzero(np.linalg.norm(proj - uv, axis=1) < max_px)
+
+
+def _pose(rvec, tvec) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = tvec.ravel()
-    return PairMatch(T, X, uv, n, src_idx[inl], dst_idx[inl]), n
+    T[:3, 3] = np.ravel(tvec)
+    return T
 
 
 _POPCOUNT = np.array([bin(b).count("1") for b in range(256)], dtype=np.uint8)
@@ -188,18 +208,35 @@ def features_at_mid_exposure(features: FrameFeatures, K: np.ndarray, omega: np.n
     return dataclasses.replace(features, uv=_project(K, x).astype(np.float32), xyz=xyz)
 
 
-def correct_rolling_shutter(match: PairMatch, K: np.ndarray, omega_src: np.ndarray, omega_dst: np.ndarray,
-                            readout_s: float, height: int) -> PairMatch:
-    """Re-solve ``match`` (6 DoF, LM from its pose) for a rolling-shutter camera: the src points
-    and the dst rays are moved to their frames' mid-exposure instants (``to_mid_exposure``)."""
-    X = to_mid_exposure(match.X_src, K, omega_src, readout_s, height)
-    uv = _project(K, to_mid_exposure(pixel_rays(K, match.uv_dst), K, omega_dst, readout_s, height))
-    rvec = cv2.Rodrigues(match.T_dst_src[:3, :3])[0]
-    rvec, tvec = cv2.solvePnPRefineLM(X, uv, K, None, rvec, match.T_dst_src[:3, 3].reshape(3, 1).copy())
-    T = np.eye(4)
-    T[:3, :3] = cv2.Rodrigues(rvec)[0]
-    T[:3, 3] = tvec.ravel()
-    return dataclasses.replace(match, T_dst_src=T, X_src=X, uv_dst=uv)
+def correct_rolling_shutter(match: PairMatch, src: FrameFeatures, dst: FrameFeatures, K: np.ndarray,
+                            omega_src: np.ndarray, omega_dst: np.ndarray, readout_s: float, height: int, *,
+                            min_inliers: int, ransac_px: float, ransac_iters: int) -> PairMatch:
+    """``match`` of src to dst solved again for a rolling-shutter camera: every descriptor match
+    of the pair (``match.candidates``; its inliers when it has none) moved to its frame's
+    mid-exposure instant (``to_mid_exposure``), then two poses: ``match``'s refined by LM from
+    its own inliers, and one found afresh by PnP-RANSAC (``solve_pnp``).  The one with more
+    inliers among all the matches is kept, with those inliers.
+
+    The fresh consensus matters on fast turns: there the global-shutter RANSAC that made
+    ``match`` fits the skewed image of one band of rows, and LM from that band cannot reach
+    the matches it left out (a Kinect-like synthetic turn at 76 deg/s: 165 inliers, 97 mm off
+    after LM; 227 inliers and 8.5 mm afresh)."""
+    src_idx, dst_idx = match.candidates if match.candidates is not None else (match.src_idx, match.dst_idx)
+    X = to_mid_exposure(src.xyz[src_idx].astype(np.float64), K, omega_src, readout_s, height)
+    uv = _project(K, to_mid_exposure(pixel_rays(K, dst.uv[dst_idx].astype(np.float64)), K, omega_dst,
+                                     readout_s, height))
+    X_own = to_mid_exposure(match.X_src, K, omega_src, readout_s, height)
+    uv_own = _project(K, to_mid_exposure(pixel_rays(K, match.uv_dst), K, omega_dst, readout_s, height))
+    rvec, tvec = cv2.solvePnPRefineLM(X_own, uv_own, K, None, cv2.Rodrigues(match.T_dst_src[:3, :3])[0],
+                                      match.T_dst_src[:3, 3].reshape(3, 1).copy())
+    T, inl = _pose(rvec, tvec), _within(X, uv, K, rvec, tvec, ransac_px)
+    T_fresh, inl_fresh = solve_pnp(X, uv, K, min_inliers=min_inliers, ransac_px=ransac_px, ransac_iters=ransac_iters)
+    if T_fresh is not None and inl_fresh.size > inl.size:
+        T, inl = T_fresh, inl_fresh
+    elif inl.size < min_inliers:  # the refined pose keeps too few of all the matches: keep its own inliers
+        return dataclasses.replace(match, T_dst_src=T, X_src=X_own, uv_dst=uv_own)
+    return dataclasses.replace(match, T_dst_src=T, X_src=X[inl], uv_dst=uv[inl], n_inliers=int(inl.size),
+                               src_idx=src_idx[inl], dst_idx=dst_idx[inl])
 
 
 def pixel_rays(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
