@@ -89,9 +89,9 @@
       # Bundle-adjust each chunk over its ORB landmarks with depth: true, false, or auto (where dense
       # alignment is off).
       bundle_adjust: "auto"
-      # Input frames before each frame its keypoints are matched to for the bundle adjustment (guided by
-      # the tracked poses).
-      bundle_window: 6
+      # Seconds before each frame within which the frames' keypoints are matched to its own for the
+      # bundle adjustment (guided by the tracked poses); 0: its tracking parent's only.
+      bundle_window_s: 1.25
       # Fewest frames seeing a landmark for it to be adjusted.
       bundle_min_views: 3
       # Levenberg-Marquardt iterations of the bundle adjustment.

@@ -132,8 +132,9 @@ class RgbdOptions:
                                        _seconds_or_preset)
     bundle_adjust: str = setting("auto", "Bundle-adjust each chunk over its ORB landmarks with depth: true, "
                                  "false, or auto (where dense alignment is off).", one_of(*MODES))
-    bundle_window: int = setting(6, "Input frames before each frame its keypoints are matched to for the "
-                                 "bundle adjustment (guided by the tracked poses).", non_negative)
+    bundle_window_s: float = setting(1.25, "Seconds before each frame within which the frames' keypoints are matched "
+                                     "to its own for the bundle adjustment (guided by the tracked poses); 0: its "
+                                     "tracking parent's only.", non_negative)
     bundle_min_views: int = setting(3, "Fewest frames seeing a landmark for it to be adjusted.", at_least(2))
     bundle_iterations: int = setting(2, "Levenberg-Marquardt iterations of the bundle adjustment.", at_least(1))
     bundle_pixel_sigma: float = setting(1.0, "Pixel noise (pixels) of the bundle adjustment's observations.",

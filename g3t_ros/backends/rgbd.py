@@ -36,13 +36,15 @@ fits one band of rows; on freiburg1_rpy the fresh consensus took the mean APE_t 
 0.027 / 0.018 / 0.024 m to 0.023 / 0.016 / 0.023 m at keyframe intervals 0.1 / 0.15 / 0.3 s).
 
 Bundle adjustment (``bundle_adjust``, on where dense alignment is off): landmarks from the
-tracking's PnP inliers and from matches of each frame to the ``bundle_window`` (6) input frames
-before it, guided by the tracked poses (``rgbd_vo.guided_matches``, on the worker threads),
-keypoints moved to mid-exposure; the chunk's poses are adjusted with GTSAM (``bundle``).  On TUM
-freiburg1_rpy (``g3t map`` defaults, starts 0-5) the 6-frame window took the mean APE_t from
-0.021 to 0.018 m against the 1-frame window's brute-force matches, for 0.31 s of a chunk's
-0.69-0.73 s (``g3t bench backend --sequence``, 2 cores; the brute-force matching it replaced
-cost the tracking about as much).
+tracking's PnP inliers and from matches of each frame to the frames of the ``bundle_window_s``
+(1.25 s) before it, guided by the tracked poses (``rgbd_vo.guided_matches``, on the worker
+threads), keypoints moved to mid-exposure; the chunk's poses are adjusted with GTSAM
+(``bundle``).  On TUM freiburg1_rpy (``g3t map`` defaults, starts 0-5) a 6-frame window took the
+mean APE_t from 0.021 to 0.018 m against the 1-frame window's brute-force matches, for 0.31 s of a
+chunk's 0.69-0.73 s (``g3t bench backend --sequence``, 2 cores; the brute-force matching it
+replaced cost the tracking about as much).  The window is a time, not a count of frames: the
+views a frame shares last about as long whatever the keyframe interval (12 frames at 0.1 s took
+that interval's mean from 0.023 to 0.0215 m, 4 frames at 0.3 s from 0.0232 to 0.0226 m).
 
 Measured on TUM freiburg1_rpy (every 3rd frame; calibrated on the first half, second half in
 25/7 chunks; test/test_rgbd_tum.py): camera-to-gravity R_err mean 1.17 / median 1.07 deg;
@@ -178,7 +180,7 @@ class RgbdBackend(Backend):
         self.dense_points, self.dense_sigma_intensity = o["dense_points"], o["dense_sigma_intensity"]
         self.dense_max_correction, self.dense_min_overlap = o["dense_max_correction"], o["dense_min_overlap"]
         self.bundle_adjust = not self.dense if o["bundle_adjust"] == "auto" else o["bundle_adjust"]
-        self.bundle_window, self.bundle_min_views = o["bundle_window"], o["bundle_min_views"]
+        self.bundle_window_s, self.bundle_min_views = o["bundle_window_s"], o["bundle_min_views"]
         self.bundle_iterations, self.bundle_pixel_sigma = o["bundle_iterations"], o["bundle_pixel_sigma"]
         self.bundle_depth_noise_per_m = o["bundle_depth_noise_per_m"]
         self.bundle_max_correction = o["bundle_max_correction"]
@@ -330,7 +332,7 @@ class RgbdBackend(Backend):
                 h = frames[0].size_hw[0]
                 global_shutter_features = list(pool.map(lambda k: features_at_mid_exposure(
                     features[k], Ks[k], omega[k], self.rolling_shutter_s, h), range(n)))
-            T_c0_cam, bundle_info = self._bundle_adjusted(global_shutter_features, Ks, pairs, T_c0_cam, kept,
+            T_c0_cam, bundle_info = self._bundle_adjusted(global_shutter_features, Ks, pairs, T_c0_cam, stamps_s,
                                                           split, pool)
         t_bundle = time.perf_counter() - t_bundle
         force, weight = measured_force(frames, axes=self.imu_axes, R_cam_imu=self.R_cam_imu,
@@ -472,16 +474,17 @@ class RgbdBackend(Backend):
         return kept, pairs, None
 
     def _bundle_adjusted(self, features: list[FrameFeatures], Ks: np.ndarray, pairs: list[tuple[int, PairMatch]],
-                         T_c0_cam: np.ndarray, kept: list[int], split: int | None,
+                         T_c0_cam: np.ndarray, stamps_s: np.ndarray, split: int | None,
                          pool: ThreadPoolExecutor) -> tuple[np.ndarray, dict]:
-        """``T_c0_cam`` of the tracked frames ``kept`` bundle-adjusted (``bundle``) over the
-        tracking's inliers and the matches of each frame to the ``bundle_window`` input frames
-        before it that the tracked poses guide (``guided_matches``, on the pool; not across a loop
-        chunk's ``split``), with a summary for ``info``; the tracked poses and the reason when the
-        adjustment fails or moves a pose by more than ``bundle_max_correction`` (a wrong minimum)."""
+        """``T_c0_cam`` of the tracked frames (stamps ``stamps_s``, seconds) bundle-adjusted
+        (``bundle``) over the tracking's inliers and the matches of each frame to the frames of the
+        ``bundle_window_s`` before it that the tracked poses guide (``guided_matches``, on the pool;
+        not across a loop chunk's ``split``), with a summary for ``info``; the tracked poses and the
+        reason when the adjustment fails or moves a pose by more than ``bundle_max_correction`` (a
+        wrong minimum)."""
         matches = [(parent, k, m.src_idx, m.dst_idx) for k, (parent, m) in enumerate(pairs, start=1)]
-        near = [(i, k) for k in range(1, len(kept)) for i in range(k)
-                if kept[k] - kept[i] <= self.bundle_window and i != pairs[k - 1][0]
+        near = [(i, k) for k in range(1, len(stamps_s)) for i in range(k)
+                if stamps_s[k] - stamps_s[i] <= self.bundle_window_s and i != pairs[k - 1][0]
                 and not (split is not None and i < split <= k)]
         matches += pool.map(lambda ik: (*ik, *guided_matches(features[ik[0]], features[ik[1]],
                                                              np.linalg.inv(T_c0_cam[ik[1]]) @ T_c0_cam[ik[0]],
